@@ -10,7 +10,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from protocol.cli_args import EXIT_USAGE, OneLineArgumentParser, bounded_int, fail, positive_float
+from protocol.bus import DEFAULT_ENDPOINT
+from protocol.cli_args import (
+    EXIT_USAGE,
+    OneLineArgumentParser,
+    bounded_int,
+    fail,
+    finite_float,
+    positive_float,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -58,6 +66,59 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
         "their reported positions (autopilots without a gas sensor)",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the PSO and extra start points")
+    _live_options(p, zenoh_role="listens on", fleet="default")
+    p.add_argument(
+        "--bus-rate",
+        type=positive_float,
+        default=10.0,
+        metavar="HZ",
+        help="at most this many state messages per vehicle and sim second on the bus",
+    )
+
+
+def _live_options(p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None) -> None:
+    """``--rerun``, ``--zenoh`` and ``--fleet`` (DESIGN.md "Command line")."""
+    p.add_argument(
+        "--rerun",
+        type=_rerun_mode,
+        default="auto",
+        metavar="MODE",
+        help="auto (viewer if a display exists, else save), spawn, connect[:URL], "
+        "serve[:PORT], save:FILE, off; all but off also write DIR/recording.rrd",
+    )
+    p.add_argument(
+        "--zenoh",
+        default=DEFAULT_ENDPOINT,
+        metavar="off|tcp/HOST:PORT|CONFIG.json5",
+        help=f"the fleet bus: off, the endpoint it {zenoh_role} (default {DEFAULT_ENDPOINT}, "
+        "peer mode, no multicast scouting), or a zenoh config file of yours",
+    )
+    p.add_argument(
+        "--fleet",
+        type=_fleet_name,
+        default=fleet,
+        metavar="NAME",
+        help="the bus's key prefix is plumefleet/NAME/ (default: "
+        + (f"{fleet})" if fleet else "the first fleet heard)"),
+    )
+
+
+def _rerun_mode(text: str):
+    from gcs.rerun_output import RerunModeError, parse_rerun_mode
+
+    try:
+        return parse_rerun_mode(text)
+    except RerunModeError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _fleet_name(text: str) -> str:
+    from protocol.bus import check_fleet_name
+
+    try:
+        return check_fleet_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
@@ -123,6 +184,24 @@ def _configure_logging() -> None:
     )
 
 
+def _open_live(args: argparse.Namespace, prog: str):
+    """The bus and Rerun outputs the arguments ask for, or None after a one-line error."""
+    from gcs.live_outputs import open_live_outputs
+    from gcs.rerun_output import RerunModeError
+    from gcs.zenoh_session import BusError
+
+    try:
+        live = open_live_outputs(args.rerun, args.zenoh, args.fleet, args.out, args.bus_rate)
+    except (BusError, RerunModeError) as exc:
+        fail(prog, exc)
+        return None
+    if args.zenoh != "off":
+        print(f"-- bus: plumefleet/{args.fleet}/** on {args.zenoh}", file=sys.stderr)
+    if live.rrd_path is not None:
+        print(f"-- rerun: {args.rerun.kind}, recording to {live.rrd_path}", file=sys.stderr)
+    return live
+
+
 def _run_gcs(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -135,11 +214,16 @@ def _run_gcs(args: argparse.Namespace) -> int:
     _configure_logging()
     listening = any(url.startswith("udpin:") for url in args.vehicle)
     expected = args.vehicles or (len(scenario.fleet.start_ned) if listening else len(args.vehicle))
+    live = _open_live(args, "gcs")
+    if live is None:
+        return EXIT_USAGE
     try:
         summary = asyncio.run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
-                                  expected, args.seed))  # fmt: skip
+                                  expected, args.seed, listeners=live.listeners))  # fmt: skip
     except TransportError as exc:
         return fail("gcs", exc)
+    finally:
+        live.close()
     return _report(summary, args.out)
 
 
@@ -152,12 +236,17 @@ def _run_run(args: argparse.Namespace) -> int:
     drones = args.drones if args.drones is not None else len(scenario.fleet.start_ned)
     _configure_logging()
     scenario_arg = args.scenario if args.scenario == "paper" else str(Path(args.scenario).resolve())
+    live = _open_live(args, "run")
+    if live is None:
+        return EXIT_USAGE
     try:
         summary = run_mission(scenario, scenario_arg, drones, args.out, args.speedup, args.seed,
-                              args.sensor)  # fmt: skip
+                              args.sensor, live.listeners)  # fmt: skip
     except LaunchError as exc:
         fail("run", exc)
         return 1  # the arguments were fine; the machine could not start a vehicle
+    finally:
+        live.close()
     return _report(summary, args.out)
 
 
@@ -170,6 +259,71 @@ def _report(summary: dict, out: Path) -> int:
           f"{summary['min_separation_m'] and round(summary['min_separation_m'], 2)} m  "
           f"wall {summary['wall_time_s']:.0f} s  -> {out / 'summary.json'}")  # fmt: skip
     return 0 if summary["converged"] else 1
+
+
+def _add_view_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "view",
+        help="follow a ground station's bus into Rerun (the viewer on another machine)",
+        description="Subscribe to the fleet bus and produce the same Rerun stream as the "
+        "ground station; ends after the mission's summary or on Ctrl-C.",
+    )
+    _live_options(p, zenoh_role="connects to", fleet=None)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("view"),
+        metavar="DIR",
+        help="recording.rrd goes here (default ./view)",
+    )
+    p.set_defaults(func=_run_view)
+
+
+def _run_view(args: argparse.Namespace) -> int:
+    from gcs.bus_view import view
+    from gcs.rerun_output import RerunModeError
+    from gcs.zenoh_session import BusError
+
+    if args.zenoh == "off":
+        return fail("view", "--zenoh off: the view reads the bus; name its endpoint or config")
+    if args.rerun.kind == "off":
+        return fail("view", "--rerun off: the view's only output is Rerun")
+    _configure_logging()
+    try:
+        return view(args.zenoh, args.fleet, args.rerun, args.out)
+    except (BusError, RerunModeError) as exc:
+        return fail("view", exc)
+
+
+def _add_screenshot_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "screenshot",
+        help="render a recording to a PNG with a headless Rerun viewer",
+        description="Render an .rrd in a headless Rerun viewer (needs a Vulkan driver, "
+        "e.g. Debian's mesa-vulkan-drivers) and save a PNG.",
+    )
+    p.add_argument("recording", type=Path, nargs="?", default=Path("out/recording.rrd"))
+    p.add_argument("--to", type=Path, default=Path("docs/screenshot.png"), metavar="PNG")
+    p.add_argument("--size", default="1400x900", metavar="WxH")
+    p.add_argument(
+        "--at",
+        type=finite_float,
+        default=None,
+        metavar="S",
+        help="sim seconds to show (default: the last PSO iteration)",
+    )
+    p.set_defaults(func=_run_screenshot)
+
+
+def _run_screenshot(args: argparse.Namespace) -> int:
+    from gcs.screenshot import ScreenshotError, screenshot
+
+    try:
+        print(screenshot(args.recording, args.to, args.size, args.at))
+    except ScreenshotError as exc:
+        fail("screenshot", exc)
+        return 1
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulate_parser(sub)
     add_plume_parser(sub)
     _add_scenario_parser(sub)
+    _add_view_parser(sub)
+    _add_screenshot_parser(sub)
     return parser
 
 

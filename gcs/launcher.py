@@ -8,8 +8,6 @@ Ctrl-C; the children also get SIGTERM from the kernel if the launcher itself die
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import ctypes
 import signal
 import socket
 import subprocess
@@ -18,22 +16,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gcs.child_process import die_with_parent
 from gcs.runner import fly
 from gcs.starts import start_positions
 from protocol.scenario import Scenario
 
-__all__ = ["LaunchError", "SitlFleet", "run_mission"]
-
-_PR_SET_PDEATHSIG = 1
+__all__ = ["LaunchError", "SitlFleet", "free_tcp_port", "free_udp_ports", "run_mission"]
 
 
 class LaunchError(RuntimeError):
     """A vehicle process could not be started."""
-
-
-def _die_with_parent() -> None:
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def free_udp_ports(count: int) -> list[int]:
@@ -48,6 +40,13 @@ def free_udp_ports(count: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
+
+
+def free_tcp_port() -> int:
+    """A TCP port the kernel says is free on 127.0.0.1."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 class SitlFleet:
@@ -78,7 +77,7 @@ class SitlFleet:
             log_file = (logs / f"sitl-{sysid}.log").open("w")
             self.procs.append(subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
                                                stdin=subprocess.DEVNULL,
-                                               preexec_fn=_die_with_parent))  # fmt: skip
+                                               preexec_fn=die_with_parent))  # fmt: skip
             log_file.close()
         return [f"udpout:127.0.0.1:{p}" for p in self.ports]
 

@@ -31,7 +31,7 @@ from gcs.source_fit import fit_source
 from gcs.starts import start_positions
 from gcs.vehicle_link import CommandFailed, GasSample, VehicleLink
 from protocol.modes import CopterMode
-from protocol.scenario import Scenario
+from protocol.scenario import Scenario, scenario_to_dict
 from sitl.environment import GaussianPlume, plume_from_section
 
 __all__ = ["Mission", "MissionFailed"]
@@ -104,6 +104,7 @@ class Mission:
         self.min_separation = math.inf
         self.all_samples: list[tuple[int, GasSample]] = []
         self.history: list[float] = []
+        self.tick_late_s: list[float] = []  # wall seconds each search tick woke up late
         self.samples_writer: SamplesWriter | None = None
         self.converged = False
         self.failure: str | None = None
@@ -134,6 +135,11 @@ class Mission:
         """Fly the whole mission; returns the summary (also written to summary.json)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.samples_writer = SamplesWriter(self.out_dir / "samples.csv")
+        self.emit(
+            "scenario",
+            {"source": self.scenario.source, "scenario": scenario_to_dict(self.scenario)},
+        )
+        streamer = asyncio.create_task(self._stream_states()) if self.listeners else None
         try:
             await self._connect()
             await self._configure()
@@ -148,6 +154,8 @@ class Mission:
             self.event(f"mission failed: {exc}")
             estimate = self._estimate_or_none()
         finally:
+            if streamer is not None:
+                streamer.cancel()
             self.samples_writer.flush()
             self.samples_writer.close()
         summary = self._summary(estimate)
@@ -165,7 +173,8 @@ class Mission:
         if len(vehicles) < self.expected:
             self.event(f"only {len(vehicles)} of {self.expected} vehicles answered; flying those")
         starts = start_positions(self.scenario, len(vehicles), self.seed)
-        self.particles = [Particle(v, s) for v, s in zip(vehicles, starts, strict=True)]
+        self.particles = [Particle(v, s, target=np.array(s, float))
+                          for v, s in zip(vehicles, starts, strict=True)]  # fmt: skip
         for p in self.particles:
             if self.sensor == "model":
                 p.vehicle.sensor_model = self.plume
@@ -263,19 +272,27 @@ class Mission:
         for p, target in zip(active, safe, strict=True):
             p.vehicle.goto(tuple(float(x) for x in target), 0.0)
         self._record_separation(pos)
-        if not self.listeners:
-            return
-        for p in active:
-            v = p.vehicle
-            self.emit("vehicle", {"t": self.clock.now(), "sysid": v.sysid,
-                                  "position_ned": list(v.position_ned),
-                                  "velocity_ned": list(v.state.velocity_ned),
-                                  "attitude_rpy": list(v.state.attitude_rpy),
-                                  "armed": v.state.armed, "mode": v.state.mode,
-                                  "concentration": v.state.concentration,
-                                  "battery": v.state.battery_pct,
-                                  "rotor_speeds": list(v.state.rotor_speeds),
-                                  "target_ned": [float(x) for x in p.target]})  # fmt: skip
+
+    async def _stream_states(self) -> None:
+        """Emit every active vehicle's state at the guard rate, all mission long (for the
+        bus and the view; only runs when there are listeners)."""
+        dt = 1.0 / self.scenario.mission.guard_rate_hz
+        while True:
+            for p in self._active():
+                v = p.vehicle
+                if v.state.position_local is None:
+                    continue
+                self.emit("vehicle", {"t": v.state.position_t, "sysid": v.sysid,
+                                      "position_ned": list(v.position_ned),
+                                      "velocity_ned": list(v.state.velocity_ned),
+                                      "attitude_rpy": list(v.state.attitude_rpy),
+                                      "armed": v.state.armed, "mode": v.state.mode,
+                                      "concentration": v.state.concentration,
+                                      "battery": v.state.battery_pct if v.state.battery_pct >= 0
+                                      else None,
+                                      "rotor_speeds": list(v.state.rotor_speeds),
+                                      "target_ned": [float(x) for x in p.target]})  # fmt: skip
+            await self.clock.sleep(dt)
 
     def _gather_radius(self, n: int) -> float:
         c = self.scenario.convergence
@@ -297,7 +314,10 @@ class Mission:
         while self.iteration < s.pso.max_iterations:
             while self.clock.now() < next_iteration - 1e-9:
                 self._guard_tick(leader)
-                await self.clock.sleep(min(guard_dt, next_iteration - self.clock.now()))
+                delay = min(guard_dt, next_iteration - self.clock.now())
+                planned_wall = time.monotonic() + max(0.0, delay) / self.clock.speedup
+                await self.clock.sleep(delay)
+                self.tick_late_s.append(time.monotonic() - planned_wall)
             next_iteration += s.pso.period_s
             self._check_links()
             self.iteration += 1
@@ -309,6 +329,16 @@ class Mission:
                 samples = p.vehicle.drain_samples()
                 p.samples += len(samples)
                 self.samples_writer.write(p.vehicle.sysid, samples)
+                if self.listeners:
+                    self.emit(
+                        "samples",
+                        {
+                            "sysid": p.vehicle.sysid,
+                            "t": [x.t for x in samples],
+                            "position_ned": [list(x.position_ned) for x in samples],
+                            "concentration": [x.concentration for x in samples],
+                        },
+                    )
                 self.all_samples.extend((p.vehicle.sysid, x) for x in samples)
                 if samples:
                     best = max(samples, key=lambda x: x.concentration)
@@ -447,6 +477,7 @@ class Mission:
             "true_max_position_ned": list(truth_pos),
             "true_max_concentration": truth_val,
             "min_separation_m": self.min_separation if math.isfinite(self.min_separation) else None,
+            "gcs_tick_late_ms": _lateness_ms(self.tick_late_s),
         }
         if self.swarm is not None and np.isfinite(self.swarm.gbest[1]):
             best_pos, best_val = self.swarm.gbest
@@ -484,3 +515,16 @@ def _mode_name(number: int) -> str:
         return CopterMode(number).name
     except ValueError:
         return str(number)
+
+
+def _lateness_ms(late_s: list[float]) -> dict[str, float | int] | None:
+    """How late the search loop's ticks woke (ms of wall time): count, mean, p99, max."""
+    if not late_s:
+        return None
+    ms = np.asarray(late_s) * 1000.0
+    return {
+        "ticks": int(ms.size),
+        "mean": round(float(ms.mean()), 3),
+        "p99": round(float(np.percentile(ms, 99)), 3),
+        "max": round(float(ms.max()), 3),
+    }

@@ -30,6 +30,7 @@ __all__ = [
     "SensorSection",
     "load_scenario",
     "parse_scenario",
+    "scenario_to_dict",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -334,6 +335,24 @@ def parse_scenario(data: dict[str, Any], source: str) -> Scenario:
                 f"{source}: [fleet] start_ned[{i}]: {list(start)} lies outside the search volume"
             )
     return scenario
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """The scenario as the tables of its TOML file (unset optional keys left out), so
+    that ``parse_scenario(scenario_to_dict(s), source)`` gives ``s`` back."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in _SECTIONS:
+        section = getattr(scenario, name)
+        out[name] = {
+            f.name: _plain(getattr(section, f.name))
+            for f in fields(section)
+            if getattr(section, f.name) is not None
+        }
+    return out
+
+
+def _plain(value: Any) -> Any:
+    return [_plain(v) for v in value] if isinstance(value, tuple) else value
 
 
 def load_scenario(name_or_path: str) -> Scenario:

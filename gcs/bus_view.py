@@ -1,0 +1,101 @@
+"""``plumefleet view``: the fleet bus turned into the same Rerun stream the GCS makes.
+
+It connects to a ground station's bus (``--zenoh``, retrying until it is there), asks the
+``mission/scenario`` queryable for the scenario so a late start still draws the plume,
+decodes every message with protocol/bus.py (a malformed one is counted and skipped, never
+fatal), and feeds gcs/rerun_logger.py. It follows one fleet (``--fleet``, else the first
+one heard) and ends after that mission's summary, or on Ctrl-C; ``recording.rrd`` in
+``--out`` is complete either way.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import sys
+import time
+from pathlib import Path
+
+from gcs.rerun_output import RerunMode, open_recording, resolve_mode
+from gcs.zenoh_session import open_session
+from protocol.bus import BusPayloadError, decode, key_for, subscription_key
+
+__all__ = ["BusFollower", "view"]
+
+log = logging.getLogger("plumefleet.view")
+
+
+class BusFollower:
+    """Decodes bus samples of one fleet into ``(kind, payload)`` on a queue; a ``None``
+    follows the summary."""
+
+    def __init__(self, fleet: str | None) -> None:
+        self.fleet = fleet
+        self.events: queue.Queue = queue.Queue()
+        self.received = 0
+        self.rejected = 0
+        self.summary: dict | None = None
+
+    def on_message(self, key: str, data: bytes) -> None:
+        """A zenoh callback: decode and queue (called on zenoh's threads)."""
+        try:
+            msg = decode(key, data)
+        except BusPayloadError as exc:
+            self.rejected += 1
+            if self.rejected <= 5:
+                log.warning("bus message skipped: %s", exc)
+            return
+        if self.fleet is None:
+            self.fleet = msg.fleet
+        if msg.fleet != self.fleet or self.summary is not None:
+            return
+        self.received += 1
+        self.events.put((msg.kind, msg.payload))
+        if msg.kind == "summary":
+            self.summary = msg.payload
+            self.events.put(None)
+
+
+def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) -> int:
+    """Follow the bus into Rerun until the mission's summary; returns the exit code.
+    Raises gcs.zenoh_session.BusError or gcs.rerun_output.RerunModeError."""
+    from gcs.rerun_logger import RerunLogger
+    from gcs.rerun_process import log_until_closed
+
+    follower = BusFollower(fleet)
+    session = open_session(zenoh_spec, "connect")
+    rec = None
+    try:
+        sub = session.declare_subscriber(
+            subscription_key(fleet),
+            lambda s: follower.on_message(str(s.key_expr), s.payload.to_bytes()),
+        )
+        scenario_key = key_for(fleet or "*", "scenario")
+        for reply in session.get(scenario_key, timeout=2.0):
+            if reply.ok is not None:
+                follower.on_message(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+        out_dir.mkdir(parents=True, exist_ok=True)
+        rrd = out_dir / "recording.rrd"
+        rec = open_recording(resolve_mode(rerun), rrd, f"view {time.strftime('%H:%M:%S')}")
+        print(f"-- view: following {subscription_key(fleet)} via {zenoh_spec}; "
+              f"recording to {rrd}", file=sys.stderr)  # fmt: skip
+        signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            log_until_closed(follower.events, RerunLogger(rec))
+        except KeyboardInterrupt:
+            print("-- view: interrupted", file=sys.stderr)
+        sub.undeclare()
+    finally:
+        if rec is not None:
+            rec.flush(timeout_sec=10.0)
+        session.close()
+    s = follower.summary
+    print(f"view: {follower.received} messages, {follower.rejected} rejected; "
+          + (f"mission converged: {s['converged']}" if s else "no summary")
+          + f" -> {out_dir / 'recording.rrd'}")  # fmt: skip
+    return 0
+
+
+def _interrupt(*_args: object) -> None:
+    raise KeyboardInterrupt

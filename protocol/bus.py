@@ -1,0 +1,179 @@
+"""The fleet bus: zenoh key expressions and their JSON payloads (DESIGN.md "Zenoh bus").
+
+Every key lies under ``plumefleet/<fleet>/``; ``<fleet>`` is a name of letters, digits,
+``_`` and ``-`` (``--fleet``, default ``default``). Every payload is one UTF-8 JSON object
+with ``"version": 1``; a reader refuses a payload of another major version. Times ``t`` are
+sim seconds: a vehicle's own clock for ``vehicle/...`` keys (the clock of its MAVLink
+``time_boot_ms``, as in ``samples.csv``), the ground station's mission clock otherwise.
+Positions are metres in the mission frame (NED about ``[origin]``), angles radians.
+Numbers that are not finite are sent as ``null``.
+
+=============================  =========================================================
+key (under plumefleet/<fleet>/)  payload fields
+=============================  =========================================================
+``vehicle/<sysid>/state``      t, sysid, position_ned [n,e,d], velocity_ned [m/s],
+                               attitude_rpy [roll, pitch, yaw], armed (bool), mode
+                               (ArduCopter custom mode number), concentration (latest
+                               reading or null), battery (percent or null); also
+                               rotor_speeds (rad/s, one per rotor, may be empty) and
+                               target_ned (the PSO's target for it)
+``vehicle/<sysid>/samples``    sysid, t [..], position_ned [[n,e,d] ..], concentration [..]:
+                               the readings of one PSO period, exactly the rows the
+                               GCS writes to samples.csv
+``mission/state``              iteration, t, gbest_position_ned, gbest_concentration,
+                               spread_m, min_separation_m, status
+``mission/summary``            the summary.json object (also answered as a queryable)
+``mission/scenario``           source (file name or ``paper``), scenario (its sections as
+                               a TOML-shaped object); published at the start and answered
+                               as a queryable, so a late viewer can draw the plume
+``events``                     t, text: one line of the mission's event log
+=============================  =========================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "ROOT",
+    "VERSION",
+    "BusMessage",
+    "BusPayloadError",
+    "check_fleet_name",
+    "decode",
+    "encode",
+    "key_for",
+    "subscription_key",
+]
+
+ROOT = "plumefleet"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a ground station listens unless told
+VERSION = 1
+_FLEET_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+# kind -> (key under plumefleet/<fleet>/, fields a payload must carry)
+_KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "vehicle": (
+        "vehicle/{sysid}/state",
+        (
+            "t",
+            "sysid",
+            "position_ned",
+            "velocity_ned",
+            "attitude_rpy",
+            "armed",
+            "mode",
+            "concentration",
+            "battery",
+        ),
+    ),
+    "samples": ("vehicle/{sysid}/samples", ("sysid", "t", "position_ned", "concentration")),
+    "iteration": (
+        "mission/state",
+        (
+            "iteration",
+            "t",
+            "gbest_position_ned",
+            "gbest_concentration",
+            "spread_m",
+            "min_separation_m",
+            "status",
+        ),
+    ),
+    "summary": ("mission/summary", ("converged", "iterations")),
+    "scenario": ("mission/scenario", ("source", "scenario")),
+    "event": ("events", ("t", "text")),
+}
+_KEY_PATTERN = re.compile(
+    rf"{ROOT}/(?P<fleet>[A-Za-z0-9_-]+)/(?:vehicle/(?P<sysid>\d+)/(?P<vkind>state|samples)"
+    r"|(?P<rest>mission/state|mission/summary|mission/scenario|events))"
+)
+_REST_KIND = {
+    "mission/state": "iteration",
+    "mission/summary": "summary",
+    "mission/scenario": "scenario",
+    "events": "event",
+}
+
+
+class BusPayloadError(ValueError):
+    """A key or payload on the bus that does not follow this module's schema."""
+
+
+@dataclass(frozen=True, slots=True)
+class BusMessage:
+    """One decoded bus message: its kind (a key of the table above), fleet and payload."""
+
+    kind: str
+    fleet: str
+    payload: dict[str, Any]
+
+
+def check_fleet_name(name: str) -> str:
+    """Return ``name`` if it can be a key chunk; raise ValueError saying why not."""
+    if not _FLEET_NAME.fullmatch(name):
+        raise ValueError(f"fleet name {name!r}: use 1-64 letters, digits, '_' or '-'")
+    return name
+
+
+def key_for(fleet: str, kind: str, sysid: int | None = None) -> str:
+    """The key expression a message of ``kind`` is published under."""
+    template = _KINDS[kind][0]
+    return f"{ROOT}/{fleet}/" + template.format(sysid=sysid)
+
+
+def subscription_key(fleet: str | None) -> str:
+    """Everything of one fleet, or of every fleet when ``fleet`` is None."""
+    return f"{ROOT}/{fleet or '*'}/**"
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def encode(kind: str, payload: dict[str, Any]) -> bytes:
+    """The JSON bytes of a payload of ``kind``, with the version field and non-finite
+    numbers as null; raises BusPayloadError if a required field is missing."""
+    missing = [f for f in _KINDS[kind][1] if f not in payload]
+    if missing:
+        raise BusPayloadError(f"{kind} payload lacks {', '.join(missing)}")
+    doc = {"version": VERSION, **_finite(payload)}
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode("utf-8")
+
+
+def decode(key: str, data: bytes) -> BusMessage:
+    """Parse a message received under ``key``; raises BusPayloadError saying what is wrong."""
+    match = _KEY_PATTERN.fullmatch(key)
+    if match is None:
+        raise BusPayloadError(f"{key}: not a plumefleet key")
+    kind = (
+        _REST_KIND[match["rest"]]
+        if match["rest"]
+        else ("vehicle" if match["vkind"] == "state" else "samples")
+    )
+    try:
+        doc = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BusPayloadError(f"{key}: not JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise BusPayloadError(f"{key}: payload must be a JSON object")
+    version = doc.pop("version", None)
+    if version != VERSION:
+        raise BusPayloadError(f"{key}: payload version {version!r}, this reader knows {VERSION}")
+    missing = [f for f in _KINDS[kind][1] if f not in doc]
+    if missing:
+        raise BusPayloadError(f"{key}: payload lacks {', '.join(missing)}")
+    if match["sysid"] is not None and doc.get("sysid") != int(match["sysid"]):
+        raise BusPayloadError(f"{key}: payload sysid {doc.get('sysid')!r} differs from the key")
+    return BusMessage(kind, match["fleet"], doc)
