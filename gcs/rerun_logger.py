@@ -4,8 +4,8 @@
 bus (protocol/bus.py), in batches; vehicle states of a batch go out as columns (one
 ``send_columns`` per entity), so many drones at a high speed-up cost little.
 
-Entities (mission frame NED; ``world`` is declared right-handed with z down, so altitude
-points up in the 3D view):
+Entities (mission frame NED; ``world`` is declared FRD: north forward, east right, down,
+right-handed, so altitude points up in the 3D view):
 
 - ``world/vehicles/<sysid>``: Transform3D (position, attitude quaternion from roll, pitch,
   yaw); a static box and heading arrow as its marker, moved by that transform.
@@ -92,7 +92,7 @@ class RerunLogger:
         self._pending_states: dict[int, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
         self._pending_samples: dict[int, list[tuple[float, int, float]]] = defaultdict(list)
         self._pending_since: float | None = None
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        rec.log("world", rr.ViewCoordinates.FRD, static=True)
 
     # -- batches -----------------------------------------------------------------------------
     def log_batch(self, events: list[tuple[str, dict[str, Any]]]) -> None:

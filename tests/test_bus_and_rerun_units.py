@@ -1,0 +1,277 @@
+"""Unit tests of the bus schema, the zenoh publisher, the Rerun logger and its helpers."""
+
+import contextlib
+import json
+import math
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+import rerun as rr
+from scipy.spatial.transform import Rotation
+
+from gcs.bus_publisher import BusPublisher
+from gcs.bus_view import BusFollower
+from gcs.launcher import free_tcp_port
+from gcs.plume_slice import colour_ramp, plume_slice
+from gcs.recording_reader import read_recording
+from gcs.rerun_logger import RerunLogger, quaternion_xyzw
+from gcs.rerun_output import RerunModeError, parse_rerun_mode
+from gcs.rerun_process import log_until_closed
+from gcs.zenoh_session import BusError, bus_config, open_session
+from protocol.bus import BusPayloadError, check_fleet_name, decode, encode, key_for
+from protocol.scenario import load_scenario, parse_scenario, scenario_to_dict
+from sitl.environment import plume_from_section
+
+STATE = {"t": 1.5, "sysid": 3, "position_ned": [1.0, 2.0, -20.0], "velocity_ned": [0, 0, 0],
+         "attitude_rpy": [0.1, -0.2, 0.3], "armed": True, "mode": 4, "concentration": 0.0017,
+         "battery": None, "rotor_speeds": [300.0] * 4, "target_ned": [1.0, 0.0, -20.0]}  # fmt: skip
+
+
+# -- protocol/bus.py -------------------------------------------------------------------------
+def test_bus_payload_round_trip_carries_the_version_and_nulls_non_finite_numbers():
+    iteration = {"iteration": 1, "t": 3.0, "gbest_position_ned": [1, 0, -20],
+                 "gbest_concentration": -math.inf, "spread_m": 4.0,
+                 "min_separation_m": math.inf, "status": "search"}  # fmt: skip
+    data = encode("iteration", iteration)
+    assert json.loads(data)["version"] == 1
+    msg = decode(key_for("f1", "iteration"), data)
+    assert (msg.kind, msg.fleet) == ("iteration", "f1")
+    assert msg.payload["gbest_concentration"] is None and msg.payload["min_separation_m"] is None
+    state = decode("plumefleet/f1/vehicle/3/state", encode("vehicle", STATE))
+    assert state.kind == "vehicle" and state.payload == STATE
+
+
+@pytest.mark.parametrize(
+    "key, data, needle",
+    [
+        ("plumefleet/f/unknown", b"{}", "not a plumefleet key"),
+        ("other/f/events", b"{}", "not a plumefleet key"),
+        ("plumefleet/f/events", b"{not json", "not JSON"),
+        ("plumefleet/f/events", b"\xff\xfe", "not JSON"),
+        ("plumefleet/f/events", b"[1, 2]", "JSON object"),
+        ("plumefleet/f/events", b'{"version": 2, "t": 0, "text": "x"}', "version 2"),
+        ("plumefleet/f/events", b'{"t": 0, "text": "x"}', "version None"),
+        ("plumefleet/f/events", b'{"version": 1, "t": 0}', "lacks text"),
+        ("plumefleet/f/vehicle/2/samples",
+         b'{"version": 1, "sysid": 3, "t": [], "position_ned": [], "concentration": []}',
+         "differs from the key"),
+    ],
+)  # fmt: skip
+def test_bus_decode_names_what_is_wrong(key, data, needle):
+    with pytest.raises(BusPayloadError, match=needle):
+        decode(key, data)
+
+
+def test_encode_refuses_a_payload_missing_a_field_and_fleet_names_are_key_safe():
+    with pytest.raises(BusPayloadError, match="lacks"):
+        encode("vehicle", {"t": 0})
+    assert check_fleet_name("lab-2_a") == "lab-2_a"
+    for bad in ("", "a/b", "a*", "x" * 65, "ü"):
+        with pytest.raises(ValueError):
+            check_fleet_name(bad)
+
+
+@pytest.mark.parametrize("name", ["paper", "scenarios/elsewhere-3d.toml"])
+def test_scenario_survives_the_bus_as_json(name):
+    from mavclient import ROOT
+
+    scenario = load_scenario(name if name == "paper" else str(ROOT / name))
+    back = parse_scenario(json.loads(json.dumps(scenario_to_dict(scenario))), scenario.source)
+    assert back == scenario
+
+
+# -- the zenoh session and publisher ---------------------------------------------------------
+def test_bus_config_refuses_bad_specs_and_a_taken_port_is_explained(tmp_path):
+    with pytest.raises(BusError, match="expected off"):
+        bus_config("udp:1.2.3.4", "listen")
+    with pytest.raises(BusError, match="no such config file"):
+        bus_config(str(tmp_path / "none.json5"), "listen")
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    first = open_session(endpoint, "listen")
+    try:
+        with pytest.raises(BusError, match="port is taken"):
+            open_session(endpoint, "listen")
+    finally:
+        first.close()
+
+
+def test_default_config_is_peer_mode_without_multicast_on_loopback():
+    conf = json.loads(str(bus_config("tcp/127.0.0.1:7447", "listen")))
+    assert conf["mode"] == "peer"
+    assert conf["scouting"]["multicast"]["enabled"] is False
+    assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert conf["connect"]["endpoints"] == []
+    viewer = json.loads(str(bus_config("tcp/127.0.0.1:7447", "connect")))
+    assert (
+        viewer["listen"]["endpoints"] == [] and viewer["scouting"]["multicast"]["enabled"] is False
+    )
+
+
+@pytest.fixture
+def bus_pair():
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    gcs = open_session(endpoint, "listen")
+    reader = open_session(endpoint, "connect")
+    yield gcs, reader
+    reader.close()
+
+
+def test_publisher_caps_the_state_rate_and_answers_the_summary_query(bus_pair):
+    gcs, reader = bus_pair
+    got: queue.Queue = queue.Queue()
+    sub = reader.declare_subscriber("plumefleet/t1/**", lambda s: got.put(str(s.key_expr)))
+    pub = BusPublisher(gcs, "t1", state_rate_hz=10.0)
+    time.sleep(0.5)  # let the two sessions meet
+    for k in range(100):  # 10 sim seconds at 10 ms: 100 states, at most 10 per second pass
+        pub.listener("vehicle", {**STATE, "t": k * 0.01})
+    pub.listener("summary", {"converged": True, "iterations": 7})
+    deadline = time.monotonic() + 5
+    keys = []
+    while time.monotonic() < deadline and "plumefleet/t1/mission/summary" not in keys:
+        with contextlib.suppress(queue.Empty):
+            keys.append(got.get(timeout=0.5))
+    assert keys.count("plumefleet/t1/vehicle/3/state") == 10
+    replies = [r.ok for r in reader.get("plumefleet/t1/mission/summary", timeout=3.0) if r.ok]
+    assert json.loads(replies[0].payload.to_string())["iterations"] == 7
+    sub.undeclare()
+    pub.close(linger_s=0.0)
+
+
+def test_a_stalled_bus_drops_messages_and_never_blocks_the_caller(bus_pair):
+    gcs, _ = bus_pair
+    release = threading.Event()
+    entered = threading.Event()
+
+    class StalledPublisher:  # stands in for a zenoh put stuck on a congested link
+        def put(self, _data):
+            entered.set()
+            release.wait(10)
+
+        def undeclare(self):
+            pass
+
+    pub = BusPublisher(gcs, "t2", queue_size=1)
+    pub._publishers[key_for("t2", "event")] = StalledPublisher()
+    pub.listener("event", {"t": 0.0, "text": "stalls the publishing thread"})
+    assert entered.wait(5)
+    for k in range(50):  # one fits in the queue, the rest are dropped at once
+        pub.listener("event", {"t": float(k), "text": "x"})
+    assert pub.dropped == 49
+    release.set()
+    pub.close(linger_s=0.0)
+
+
+def test_publisher_survives_a_payload_it_cannot_encode(bus_pair):
+    gcs, reader = bus_pair
+    got: queue.Queue = queue.Queue()
+    sub = reader.declare_subscriber("plumefleet/t3/**", lambda s: got.put(str(s.key_expr)))
+    pub = BusPublisher(gcs, "t3")
+    time.sleep(0.5)
+    pub.listener("event", {"t": 0.0})  # no text: refused by the schema, logged
+    pub.listener("event", {"t": 1.0, "text": "still publishing"})
+    assert got.get(timeout=5) == "plumefleet/t3/events"
+    sub.undeclare()
+    pub.close(linger_s=0.0)
+
+
+# -- the view's follower -------------------------------------------------------------------
+def test_follower_skips_malformed_messages_and_other_fleets_and_ends_after_the_summary():
+    f = BusFollower(fleet=None)
+    f.on_message("plumefleet/a/events", b"garbage")
+    f.on_message("plumefleet/a/events", encode("event", {"t": 1.0, "text": "first"}))
+    f.on_message("plumefleet/b/events", encode("event", {"t": 1.0, "text": "other fleet"}))
+    f.on_message("plumefleet/a/mission/summary", encode("summary", {"converged": True,
+                                                                     "iterations": 3}))  # fmt: skip
+    f.on_message("plumefleet/a/events", encode("event", {"t": 9.0, "text": "after the end"}))
+    items = []
+    while not f.events.empty():
+        items.append(f.events.get())
+    assert [k for k, _ in items[:-1]] == ["event", "summary"] and items[-1] is None
+    assert (f.fleet, f.rejected, f.received) == ("a", 1, 2)
+
+
+# -- Rerun helpers ---------------------------------------------------------------------------
+def test_quaternion_matches_an_independent_zyx_rotation():
+    rng = np.random.default_rng(3)
+    rpy = rng.uniform([-1, -1.4, -3], [1, 1.4, 3], size=(50, 3))
+    ours = quaternion_xyzw(*rpy.T)
+    ref = Rotation.from_euler("ZYX", rpy[:, ::-1]).as_quat()  # xyzw, yaw-pitch-roll
+    sign = np.sign(np.sum(ours * ref, axis=1))[:, None]
+    assert ours == pytest.approx(ref * sign, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["paper", "scenarios/elsewhere-3d.toml"])
+def test_plume_slice_contains_the_true_maximum_as_its_peak(name):
+    from mavclient import ROOT
+
+    scenario = load_scenario(name if name == "paper" else str(ROOT / name))
+    field = plume_slice(scenario, cells=40)
+    truth, value = plume_from_section(scenario.plume).true_maximum(
+        scenario.search.min_ned, scenario.search.max_ned
+    )
+    peak = int(np.argmax(field.concentration))
+    assert field.concentration[peak] == pytest.approx(value, rel=1e-12)
+    assert field.vertices_ned[peak] == pytest.approx(truth, abs=1e-9)
+    assert field.triangles.max() < len(field.vertices_ned)
+    colours = colour_ramp(field.concentration)
+    assert colours.shape == (len(field.vertices_ned), 3) and colours.dtype == np.uint8
+    assert list(colours[peak]) == [253, 231, 37]  # the ramp's top colour at the peak
+
+
+@pytest.mark.parametrize(
+    "text, kind, extra",
+    [
+        ("auto", "auto", {}),
+        ("off", "off", {}),
+        ("serve", "serve", {"port": 9876}),
+        ("serve:9100", "serve", {"port": 9100}),
+        ("connect", "connect", {"url": "rerun+http://127.0.0.1:9876/proxy"}),
+        ("connect:rerun+http://10.0.0.2:9877/proxy", "connect",
+         {"url": "rerun+http://10.0.0.2:9877/proxy"}),
+    ],
+)  # fmt: skip
+def test_rerun_modes_parse(text, kind, extra):
+    mode = parse_rerun_mode(text)
+    assert mode.kind == kind
+    for key, value in extra.items():
+        assert getattr(mode, key) == value
+    assert parse_rerun_mode("save:x.rrd").path.name == "x.rrd"
+    with pytest.raises(RerunModeError):
+        parse_rerun_mode("spawn:now")
+
+
+def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
+    rrd = tmp_path / "t.rrd"
+    rec = rr.RecordingStream("plumefleet-test", recording_id="unit")
+    rec.set_sinks(rr.FileSink(str(rrd)))
+    events: queue.Queue = queue.Queue()
+    for k in range(1, 4):
+        for step in range(10):
+            t = k + step * 0.1
+            for sysid in (1, 2):
+                pos = [1.0, float(sysid), -20.0 + t]
+                events.put(("vehicle", {**STATE, "sysid": sysid, "t": t, "position_ned": pos}))
+        events.put(("samples", {"sysid": 1, "t": [k + 0.1, k + 0.3],
+                                "position_ned": [[1, 1, -20]] * 2,
+                                "concentration": [k * 1.0, k * 2.0]}))  # fmt: skip
+        events.put(("iteration", {"iteration": k, "t": k + 1.0, "gbest_position_ned": [1, 0, -20],
+                                  "gbest_concentration": k * 2.0, "spread_m": 5.0 / k,
+                                  "min_separation_m": None, "status": "search"}))  # fmt: skip
+    events.put(None)
+    log_until_closed(events, RerunLogger(rec, flush_s=1000.0))  # one flush, at the end
+    rec.flush()
+    del rec
+    out = read_recording(rrd)
+    assert len(out.rows["/world/vehicles/1"]) == 30
+    assert out.column("/metrics/altitude/2", "Scalars:scalars")[0] == [pytest.approx(19.0)]
+    assert out.column("/metrics/roll/1", "Scalars:scalars")[0] == [pytest.approx(5.729578, 1e-6)]
+    assert out.column("/metrics/rotor_speeds/1", "Scalars:scalars")[0] == [300.0] * 4
+    assert [r["Scalars:scalars"][0] for r in out.rows["/metrics/concentration/1"]] == [
+        1.0, 2.0, 2.0, 4.0, 3.0, 6.0]  # fmt: skip
+    trail = out.rows["/world/vehicles/2/trail"]
+    assert [len(r["LineStrips3D:strips"][0]) for r in trail] == [1, 2, 3]
+    assert "/metrics/swarm/min_separation" not in out.rows  # None is not plotted
+    assert [r["pso_iteration"] for r in out.rows["/metrics/swarm/spread"]] == [1, 2, 3]
