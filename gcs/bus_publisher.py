@@ -10,9 +10,9 @@ are also queryables answering with the latest payload (keys in protocol/bus.py).
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import zenoh
@@ -44,14 +44,18 @@ class BusPublisher:
         fleet: str,
         state_rate_hz: float = 10.0,
         queue_size: int = 4096,
+        poll_s: float = 0.02,
     ) -> None:
         self.session = session
         self.fleet = fleet
         self.min_state_dt = 1.0 / state_rate_hz
+        self.poll_s = poll_s
         self.dropped = 0
         self.published = 0
         self._last_state_t: dict[int, float] = {}
-        self._queue: queue.Queue[tuple[str, dict[str, Any]] | None] = queue.Queue(queue_size)
+        self.queue_size = queue_size
+        self._pending: deque[tuple[str, dict[str, Any]]] = deque()
+        self._closing = threading.Event()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._latest: dict[str, bytes] = {}
         self._lock = threading.Lock()
@@ -71,33 +75,42 @@ class BusPublisher:
             if t - self._last_state_t.get(sysid, -float("inf")) < self.min_state_dt - 1e-9:
                 return
             self._last_state_t[sysid] = t
-        try:
-            self._queue.put_nowait((kind, payload))
-        except queue.Full:
+        if len(self._pending) >= self.queue_size:
             self.dropped += 1
+            return
+        self._pending.append((kind, payload))  # deque.append is atomic: no lock, no wake-up
 
     # -- the publishing thread -------------------------------------------------------------
     def _publish_loop(self) -> None:
-        while (item := self._queue.get()) is not None:
-            kind, payload = item
-            sysid = payload.get("sysid") if kind in ("vehicle", "samples") else None
-            key = key_for(self.fleet, kind, sysid)
-            try:
-                data = encode(kind, payload)
-                if kind in _LATEST:
-                    with self._lock:
-                        self._latest[kind] = data
-                if kind == "summary":
-                    self._summary_wall = time.monotonic()
-                pub = self._publishers.get(key)
-                if pub is None:
-                    pub = self._publishers[key] = self.session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.DROP
-                    )
-                pub.put(data)
-                self.published += 1
-            except Exception:  # the bus must never take the mission down
-                log.exception("cannot publish %s", key)
+        """Every ``poll_s``, publish whatever waits (polling costs the mission loop nothing:
+        it never signals this thread)."""
+        while True:
+            closing = self._closing.is_set()
+            while self._pending:
+                self._publish(*self._pending.popleft())
+            if closing:
+                return
+            time.sleep(self.poll_s)
+
+    def _publish(self, kind: str, payload: dict[str, Any]) -> None:
+        sysid = payload.get("sysid") if kind in ("vehicle", "samples") else None
+        key = key_for(self.fleet, kind, sysid)
+        try:
+            data = encode(kind, payload)
+            if kind in _LATEST:
+                with self._lock:
+                    self._latest[kind] = data
+            if kind == "summary":
+                self._summary_wall = time.monotonic()
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._publishers[key] = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP
+                )
+            pub.put(data)
+            self.published += 1
+        except Exception:  # the bus must never take the mission down
+            log.exception("cannot publish %s", key)
 
     def _answerer(self, kind: str):
         def answer(query: zenoh.Query) -> None:
@@ -111,7 +124,7 @@ class BusPublisher:
     def close(self, timeout_s: float = 5.0, linger_s: float = 1.0) -> None:
         """Publish what is queued (up to ``timeout_s``), answer summary queries for
         ``linger_s`` after the summary went out, then close the session."""
-        self._queue.put(None)
+        self._closing.set()
         self._thread.join(timeout_s)
         if self._summary_wall is not None:
             time.sleep(max(0.0, self._summary_wall + linger_s - time.monotonic()))

@@ -27,8 +27,8 @@ log = logging.getLogger("plumefleet.view")
 
 
 class BusFollower:
-    """Decodes bus samples of one fleet into ``(kind, payload)`` on a queue; a ``None``
-    follows the summary."""
+    """Decodes bus samples of one fleet into ``[(kind, payload)]`` lists on a queue (the
+    form gcs.rerun_process.log_until_closed reads); a ``None`` follows the summary."""
 
     def __init__(self, fleet: str | None) -> None:
         self.fleet = fleet
@@ -51,7 +51,7 @@ class BusFollower:
         if msg.fleet != self.fleet or self.summary is not None:
             return
         self.received += 1
-        self.events.put((msg.kind, msg.payload))
+        self.events.put([(msg.kind, msg.payload)])
         if msg.kind == "summary":
             self.summary = msg.payload
             self.events.put(None)

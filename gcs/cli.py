@@ -198,7 +198,10 @@ def _open_live(args: argparse.Namespace, prog: str):
     if args.zenoh != "off":
         print(f"-- bus: plumefleet/{args.fleet}/** on {args.zenoh}", file=sys.stderr)
     if live.rrd_path is not None:
-        print(f"-- rerun: {args.rerun.kind}, recording to {live.rrd_path}", file=sys.stderr)
+        serve_url = f"rerun+http://127.0.0.1:{args.rerun.port}/proxy"
+        where = {"serve": f"; viewers: rerun --connect {serve_url}",
+                 "connect": f"; to {args.rerun.url}"}.get(args.rerun.kind, "")  # fmt: skip
+        print(f"-- rerun: {args.rerun.kind}, recording to {live.rrd_path}{where}", file=sys.stderr)
     return live
 
 

@@ -34,6 +34,7 @@ import numpy as np
 import rerun as rr
 
 from gcs.plume_slice import colour_ramp, plume_slice
+from gcs.rerun_blueprint import default_blueprint
 from protocol.scenario import ScenarioError, parse_scenario
 
 __all__ = ["RerunLogger", "quaternion_xyzw"]
@@ -54,7 +55,8 @@ _ATTITUDE = ("roll", "pitch", "yaw")
 
 
 def quaternion_xyzw(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Body-to-NED rotation of ZYX Euler angles (thesis (2.1)) as (n, 4) xyzw quaternions."""
+    """Body-to-NED rotation R = R_Z(yaw) R_Y(pitch) R_X(roll) of thesis (2.4) (the printed
+    matrix; errata: its factor order is a typo) as (n, 4) xyzw quaternions."""
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
@@ -270,6 +272,7 @@ class RerunLogger:
         except (ScenarioError, TypeError, AttributeError):
             return  # a foreign scenario on the bus: no plume drawn, the rest still is
         self.scenario_logged = True
+        self.rec.send_blueprint(default_blueprint(scenario))  # the camera on its volume
         field = plume_slice(scenario)
         self.rec.log(
             "world/plume",

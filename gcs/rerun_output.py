@@ -9,6 +9,7 @@ viewers to connect to (``rerun --connect rerun+http://127.0.0.1:PORT/proxy``).
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import socket
@@ -30,6 +31,7 @@ __all__ = [
 ]
 
 DEFAULT_VIEWER_PORT = 9876
+log = logging.getLogger("plumefleet.rerun")
 _KINDS = ("auto", "spawn", "connect", "serve", "save", "off")
 
 
@@ -120,9 +122,12 @@ def resolve_mode(mode: RerunMode) -> RerunMode:
     """Turn ``auto`` into spawn or save and ``spawn`` into a connection to a running viewer
     (started here); the result names only sinks. Raises RerunModeError."""
     if mode.kind == "auto":
-        if _display_exists() and viewer_executable() is not None:
-            mode = RerunMode("spawn", port=mode.port)
-        else:
+        if not (_display_exists() and viewer_executable() is not None):
+            return RerunMode("save")
+        try:
+            return RerunMode("connect", url=launch_viewer(mode.port))
+        except RerunModeError as exc:  # auto asked for a viewer only if one can be had
+            log.warning("no viewer (%s); saving the recording only", exc)
             return RerunMode("save")
     if mode.kind == "spawn":
         return RerunMode("connect", url=launch_viewer(mode.port))

@@ -27,6 +27,23 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """SIGTERM a process this test started, SIGKILL it if it lingers, and reap it."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout_s)
+
+
+def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
+    """``plumefleet ARGS`` in a child process; returns the CompletedProcess (text)."""
+    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)  # fmt: skip
+
+
 class SitlProcess:
     """A ``python -m sitl`` child process; always terminated by ``close``."""
 
@@ -53,13 +70,7 @@ class SitlProcess:
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=self._log_file, stderr=subprocess.STDOUT)
 
     def close(self) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=10)
+        stop_process(self.proc)
         self._log_file.close()
         return self.proc.returncode
 

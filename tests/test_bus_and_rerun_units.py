@@ -189,7 +189,7 @@ def test_follower_skips_malformed_messages_and_other_fleets_and_ends_after_the_s
     items = []
     while not f.events.empty():
         items.append(f.events.get())
-    assert [k for k, _ in items[:-1]] == ["event", "summary"] and items[-1] is None
+    assert [batch[0][0] for batch in items[:-1]] == ["event", "summary"] and items[-1] is None
     assert (f.fleet, f.rejected, f.received) == ("a", 1, 2)
 
 
@@ -201,6 +201,17 @@ def test_quaternion_matches_an_independent_zyx_rotation():
     ref = Rotation.from_euler("ZYX", rpy[:, ::-1]).as_quat()  # xyzw, yaw-pitch-roll
     sign = np.sign(np.sum(ours * ref, axis=1))[:, None]
     assert ours == pytest.approx(ref * sign, abs=1e-12)
+    # and the rotation matrix printed under thesis (2.4)
+    phi, theta, psi = rpy[0]
+    c, s = np.cos, np.sin
+    printed = np.array([
+        [c(theta) * c(psi), s(phi) * s(theta) * c(psi) - c(phi) * s(psi),
+         c(phi) * s(theta) * c(psi) + s(phi) * s(psi)],
+        [c(theta) * s(psi), s(phi) * s(theta) * s(psi) + c(phi) * c(psi),
+         c(phi) * s(theta) * s(psi) - s(phi) * c(psi)],
+        [-s(theta), s(phi) * c(theta), c(phi) * c(theta)],
+    ])  # fmt: skip
+    assert Rotation.from_quat(ours[0]).as_matrix() == pytest.approx(printed, abs=1e-12)
 
 
 @pytest.mark.parametrize("name", ["paper", "scenarios/elsewhere-3d.toml"])
@@ -253,13 +264,13 @@ def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
             t = k + step * 0.1
             for sysid in (1, 2):
                 pos = [1.0, float(sysid), -20.0 + t]
-                events.put(("vehicle", {**STATE, "sysid": sysid, "t": t, "position_ned": pos}))
-        events.put(("samples", {"sysid": 1, "t": [k + 0.1, k + 0.3],
-                                "position_ned": [[1, 1, -20]] * 2,
-                                "concentration": [k * 1.0, k * 2.0]}))  # fmt: skip
-        events.put(("iteration", {"iteration": k, "t": k + 1.0, "gbest_position_ned": [1, 0, -20],
-                                  "gbest_concentration": k * 2.0, "spread_m": 5.0 / k,
-                                  "min_separation_m": None, "status": "search"}))  # fmt: skip
+                events.put([("vehicle", {**STATE, "sysid": sysid, "t": t, "position_ned": pos})])
+        samples = {"sysid": 1, "t": [k + 0.1, k + 0.3], "position_ned": [[1, 1, -20]] * 2,
+                   "concentration": [k * 1.0, k * 2.0]}  # fmt: skip
+        state = {"iteration": k, "t": k + 1.0, "gbest_position_ned": [1, 0, -20],
+                 "gbest_concentration": k * 2.0, "spread_m": 5.0 / k, "min_separation_m": None,
+                 "status": "search"}  # fmt: skip
+        events.put([("samples", samples), ("iteration", state)])  # one batch of two
     events.put(None)
     log_until_closed(events, RerunLogger(rec, flush_s=1000.0))  # one flush, at the end
     rec.flush()
@@ -275,3 +286,11 @@ def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
     assert [len(r["LineStrips3D:strips"][0]) for r in trail] == [1, 2, 3]
     assert "/metrics/swarm/min_separation" not in out.rows  # None is not plotted
     assert [r["pso_iteration"] for r in out.rows["/metrics/swarm/spread"]] == [1, 2, 3]
+
+
+def test_the_example_zenoh_config_is_the_loopback_default():
+    from mavclient import ROOT
+
+    conf = json.loads(str(bus_config(str(ROOT / "docs" / "zenoh-example.json5"), "listen")))
+    assert conf["mode"] == "peer" and conf["scouting"]["multicast"]["enabled"] is False
+    assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]

@@ -1,11 +1,10 @@
 """The user-facing commands of the flight core, run as a user runs them."""
 
 import csv
-import subprocess
-import sys
 import tomllib
 
 import pytest
+from mavclient import run_plumefleet
 
 from protocol.scenario import load_scenario
 
@@ -31,13 +30,7 @@ REQUIRED = [
 
 
 def plumefleet(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=cwd,
-    )
+    return run_plumefleet(*args, cwd=cwd)
 
 
 def test_simulate_writes_the_csv_design_md_names(tmp_path):

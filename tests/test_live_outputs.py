@@ -11,7 +11,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-from mavclient import ROOT
+from mavclient import ROOT, run_plumefleet, stop_process
 
 from gcs.launcher import free_tcp_port
 from gcs.recording_reader import read_recording
@@ -21,18 +21,7 @@ VEHICLE_METRICS = ("concentration", "altitude", "roll", "pitch", "yaw", "rotor_s
 
 
 def plumefleet(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=ROOT)  # fmt: skip
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    return run_plumefleet(*args, timeout=timeout)
 
 
 def entity_paths(rec) -> set[str]:
@@ -59,8 +48,8 @@ def live_run(tmp_path_factory):
         subscriber.wait(timeout=60)
         view_out, view_err = view.communicate(timeout=60)
     finally:
-        stop(subscriber)
-        stop(view)
+        stop_process(subscriber)
+        stop_process(view)
     assert run.returncode == 0, run.stderr[-3000:]
     return {
         "tmp": tmp,

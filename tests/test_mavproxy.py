@@ -6,7 +6,7 @@ import subprocess
 import threading
 import time
 
-from mavclient import SitlProcess
+from mavclient import SitlProcess, stop_process
 
 
 def test_mavproxy_fetches_params_switches_guided_arms_and_takes_off(tmp_path):
@@ -62,11 +62,5 @@ def test_mavproxy_fetches_params_switches_guided_arms_and_takes_off(tmp_path):
         say("param show PSC_KP")
         assert "2.0" in expect("PSC_KP")
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc)
         sitl.close()

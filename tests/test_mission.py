@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mavclient import ROOT, SitlProcess, free_udp_port
+from mavclient import ROOT, SitlProcess, free_udp_port, run_plumefleet
 
 from gcs.starts import start_positions
 from protocol.scenario import load_scenario
@@ -27,8 +27,7 @@ max_iterations = 120
 
 
 def plumefleet(*args, timeout=400):
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=ROOT)  # fmt: skip
+    return run_plumefleet(*args, timeout=timeout)
 
 
 def sitl_pids_for(out: Path) -> list[int]:

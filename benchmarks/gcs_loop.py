@@ -1,0 +1,113 @@
+"""What the live outputs cost the ground station: PSO-tick lateness and CPU, Rerun + zenoh on
+versus off, for 6 and for 24 drones (real sitl processes over MAVLink, in one command).
+
+For each fleet size the same short mission (the paper scenario, at most 30 PSO iterations)
+flies twice, outputs off then on, at a speed-up the 2-core machine sustains for that many
+vehicles. Measured per run:
+
+- ``gcs_cpu_per_sim_s``: CPU seconds of the ground-station process (every thread: the
+  mission loop, the zenoh publishing thread, the queue feeder) per sim second flown;
+- ``rerun_child_cpu_per_sim_s``: the Rerun logger's own process (on: it runs beside the
+  ground station, on the other core when one is free);
+- ``tick_late_ms``: how late the search loop's guard ticks woke (mean, p99, max; wall ms).
+
+``ratio_gcs_cpu`` = on / off in the same command is the figure to quote; the aim is < 1.10,
+and no tick later than 5 ms with the outputs on. Prints one JSON object.
+
+    python benchmarks/gcs_loop.py [--sizes 6,24] [--iterations 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import resource
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gcs.launcher import SitlFleet, free_tcp_port
+from gcs.live_outputs import open_live_outputs
+from gcs.rerun_output import RerunMode
+from gcs.runner import fly
+from gcs.starts import start_positions
+from protocol.scenario import load_scenario
+
+# sim seconds per wall second each fleet size can hold here (24 vehicles take about a core)
+SPEEDUP = {6: 2.0, 24: 0.5}
+
+
+def _cpu(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
+def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
+             tmp: Path) -> dict:  # fmt: skip
+    scenario = load_scenario(str(scenario_path))
+    out = tmp / f"{drones}-{'on' if outputs_on else 'off'}"
+    fleet = SitlFleet(str(scenario_path), out, speedup, seed=0)
+    if outputs_on:
+        live = open_live_outputs(RerunMode("save"), f"tcp/127.0.0.1:{free_tcp_port()}",
+                                 "bench", out)  # fmt: skip
+    else:
+        live = open_live_outputs(RerunMode("off"), "off", "bench", out)
+    try:
+        urls = fleet.start(start_positions(scenario, drones, 0))
+        fleet.check_started()
+        cpu0 = _cpu(resource.RUSAGE_SELF)
+        summary = asyncio.run(fly(scenario, urls, out, speedup, "vehicle", drones, 0,
+                                  listeners=live.listeners))  # fmt: skip
+        gcs_cpu = _cpu(resource.RUSAGE_SELF) - cpu0
+        children0 = _cpu(resource.RUSAGE_CHILDREN)
+        live.close()  # reaps the Rerun child before any sitl process is reaped
+        rerun_cpu = _cpu(resource.RUSAGE_CHILDREN) - children0
+    finally:
+        live.close()
+        fleet.stop()
+    sim_s = summary["sim_time_s"]
+    return {
+        "outputs": "on" if outputs_on else "off",
+        "iterations": summary["iterations"],
+        "sim_time_s": sim_s,
+        "gcs_cpu_per_sim_s": round(gcs_cpu / sim_s, 5),
+        "rerun_child_cpu_per_sim_s": round(rerun_cpu / sim_s, 5),
+        "tick_late_ms": summary["gcs_tick_late_ms"],
+        "recording_bytes": (out / "recording.rrd").stat().st_size if outputs_on else 0,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="6,24")
+    parser.add_argument("--iterations", type=int, default=30)
+    args = parser.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        scenario_path = tmp / "bench.toml"
+        scenario_path.write_text(f"[pso]\nmax_iterations = {args.iterations}\n")
+        for drones in (int(s) for s in args.sizes.split(",")):
+            speedup = SPEEDUP.get(drones, 1.0)
+            off = fly_once(scenario_path, drones, speedup, False, tmp)
+            on = fly_once(scenario_path, drones, speedup, True, tmp)
+            results[str(drones)] = {
+                "speedup": speedup,
+                "off": off,
+                "on": on,
+                "ratio_gcs_cpu": round(on["gcs_cpu_per_sim_s"] / off["gcs_cpu_per_sim_s"], 3),
+                "ratio_total_cpu": round(
+                    (on["gcs_cpu_per_sim_s"] + on["rerun_child_cpu_per_sim_s"])
+                    / off["gcs_cpu_per_sim_s"],
+                    3,
+                ),
+            }
+            print(json.dumps({drones: results[str(drones)]}), file=sys.stderr, flush=True)
+    print(json.dumps({"benchmark": "gcs_loop", "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
