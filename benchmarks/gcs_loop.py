@@ -6,7 +6,8 @@ flies twice, outputs off then on, at a speed-up the 2-core machine sustains for 
 vehicles. Measured per run:
 
 - ``gcs_cpu_per_sim_s``: CPU seconds of the ground-station process (every thread: the
-  mission loop, the zenoh publishing thread, the queue feeder) per sim second flown;
+  mission loop, the zenoh publishing thread and zenoh's own, the queue feeder) per sim
+  second flown; ``gcs_loop_thread_cpu_per_sim_s``: of that, the mission loop's thread;
 - ``rerun_child_cpu_per_sim_s``: the Rerun logger's own process (on: it runs beside the
   ground station, on the other core when one is free);
 - ``tick_late_ms``: how late the search loop's guard ticks woke (mean, p99, max; wall ms).
@@ -25,6 +26,7 @@ import json
 import resource
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -58,10 +60,11 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
     try:
         urls = fleet.start(start_positions(scenario, drones, 0))
         fleet.check_started()
-        cpu0 = _cpu(resource.RUSAGE_SELF)
+        cpu0, main0 = _cpu(resource.RUSAGE_SELF), time.thread_time()
         summary = asyncio.run(fly(scenario, urls, out, speedup, "vehicle", drones, 0,
                                   listeners=live.listeners))  # fmt: skip
         gcs_cpu = _cpu(resource.RUSAGE_SELF) - cpu0
+        main_cpu = time.thread_time() - main0
         children0 = _cpu(resource.RUSAGE_CHILDREN)
         live.close()  # reaps the Rerun child before any sitl process is reaped
         rerun_cpu = _cpu(resource.RUSAGE_CHILDREN) - children0
@@ -74,6 +77,7 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
         "iterations": summary["iterations"],
         "sim_time_s": sim_s,
         "gcs_cpu_per_sim_s": round(gcs_cpu / sim_s, 5),
+        "gcs_loop_thread_cpu_per_sim_s": round(main_cpu / sim_s, 5),
         "rerun_child_cpu_per_sim_s": round(rerun_cpu / sim_s, 5),
         "tick_late_ms": summary["gcs_tick_late_ms"],
         "recording_bytes": (out / "recording.rrd").stat().st_size if outputs_on else 0,

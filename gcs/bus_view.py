@@ -28,7 +28,7 @@ log = logging.getLogger("plumefleet.view")
 
 class BusFollower:
     """Decodes bus samples of one fleet into ``[(kind, payload)]`` lists on a queue (the
-    form gcs.rerun_process.log_until_closed reads); a ``None`` follows the summary."""
+    form gcs.rerun_process.log_batches takes); a ``None`` follows the summary."""
 
     def __init__(self, fleet: str | None) -> None:
         self.fleet = fleet
@@ -52,16 +52,27 @@ class BusFollower:
             return
         self.received += 1
         self.events.put([(msg.kind, msg.payload)])
+        if msg.kind == "iteration":
+            p = msg.payload
+            print(f"view: iteration {p['iteration']}  t {_number(p['t'], '.1f')} s  best "
+                  f"{_number(p['gbest_concentration'], '.6e')}  spread "
+                  f"{_number(p['spread_m'], '.2f')} m  [{p['status']}]",
+                  file=sys.stderr, flush=True)  # fmt: skip
         if msg.kind == "summary":
             self.summary = msg.payload
             self.events.put(None)
+
+
+def _number(value: object, spec: str) -> str:
+    """``value`` formatted by ``spec`` when it is a number, else as it came."""
+    return format(value, spec) if isinstance(value, int | float) else repr(value)
 
 
 def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) -> int:
     """Follow the bus into Rerun until the mission's summary; returns the exit code.
     Raises gcs.zenoh_session.BusError or gcs.rerun_output.RerunModeError."""
     from gcs.rerun_logger import RerunLogger
-    from gcs.rerun_process import log_until_closed
+    from gcs.rerun_process import log_batches
 
     follower = BusFollower(fleet)
     session = open_session(zenoh_spec, "connect")
@@ -82,7 +93,7 @@ def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) ->
               f"recording to {rrd}", file=sys.stderr)  # fmt: skip
         signal.signal(signal.SIGTERM, _interrupt)
         try:
-            log_until_closed(follower.events, RerunLogger(rec))
+            log_batches(iter(follower.events.get, None), RerunLogger(rec))
         except KeyboardInterrupt:
             print("-- view: interrupted", file=sys.stderr)
         sub.undeclare()

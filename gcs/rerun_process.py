@@ -1,54 +1,63 @@
 """The ground station's Rerun logger, in a process of its own.
 
-The mission's listener collects ``(kind, payload)`` events and puts them on a
-multiprocessing queue in small batches (never blocks: the queue's buffer is unbounded and a
-feeder thread writes the pipe); the child turns them into Rerun data (gcs/rerun_logger.py),
-so the viewer's encoding work never delays a PSO tick. The child writes ``recording.rrd`` as
-it goes, flushes it when the mission ends or the child gets SIGTERM, compacts it at the end,
-and dies with its parent.
+The mission's listener collects ``(kind, payload)`` events and every ``BATCH_S`` wall
+seconds writes them, pickled in one length-prefixed frame, to the child's stdin. The pipe is
+non-blocking: what the pipe cannot take at once waits in a buffer for the next write, so the
+PSO loop never waits for the child and there is no extra thread. The child
+(``python -m gcs.rerun_process``) turns them into Rerun data (gcs/rerun_logger.py), writes
+``recording.rrd`` as it goes, flushes it when the stream ends or it gets SIGTERM, compacts
+it at the end, and dies with its parent.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import logging
-import multiprocessing
 import os
-import queue
+import pickle
+import select
 import signal
+import struct
 import subprocess
+import sys
 import time
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from gcs.child_process import die_with_parent
 from gcs.rerun_output import RerunMode, viewer_executable
 
-__all__ = ["RerunProcess", "compact_recording", "log_until_closed"]
+__all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames"]
 
 log = logging.getLogger("plumefleet.rerun")
 
+_HEADER = struct.Struct("<I")  # frame length; 0 ends the stream
+_MAX_BUFFERED = 64 * 1024 * 1024  # bytes the child may fall behind before we stop feeding it
 
-def log_until_closed(events: Any, logger: Any) -> None:
-    """Feed ``logger.log_batch`` with the event lists ``events`` (a queue) yields, joining
-    what waits, until a ``None`` arrives; ``logger.flush()`` at the end, however it ends."""
+
+def log_batches(batches: Iterable[list[tuple[str, dict[str, Any]]]], logger: Any) -> None:
+    """Feed every batch to ``logger.log_batch``; ``logger.flush()`` at the end, however the
+    stream ends."""
     try:
-        while True:
-            item = events.get()
-            if item is None:
-                return
-            batch = list(item)
-            while True:
-                try:
-                    item = events.get_nowait()
-                except queue.Empty:
-                    break
-                if item is None:
-                    logger.log_batch(batch)
-                    return
-                batch.extend(item)
+        for batch in batches:
             logger.log_batch(batch)
     finally:
         logger.flush()
+
+
+def read_frames(stream: BinaryIO) -> Iterator[list[tuple[str, dict[str, Any]]]]:
+    """The batches a :class:`RerunProcess` wrote, until its end frame or end of file."""
+    while len(header := stream.read(_HEADER.size)) == _HEADER.size:
+        (size,) = _HEADER.unpack(header)
+        if size == 0:
+            return
+        data = stream.read(size)
+        if len(data) < size:
+            return
+        yield pickle.loads(data)
 
 
 def compact_recording(rrd_path: Path) -> None:
@@ -71,27 +80,6 @@ def compact_recording(rrd_path: Path) -> None:
         log.warning("could not compact %s; it is kept as written", rrd_path)
 
 
-def _stop(*_args: object) -> None:
-    raise SystemExit(0)
-
-
-def _worker(events: Any, mode: RerunMode, rrd_path: Path, recording_id: str) -> None:
-    die_with_parent()
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
-    from gcs.rerun_logger import RerunLogger
-    from gcs.rerun_output import open_recording
-
-    rec = open_recording(mode, rrd_path, recording_id)
-    live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
-    try:
-        log_until_closed(events, RerunLogger(rec, flush_s=0.25 if live else 2.0))
-    finally:
-        rec.flush(timeout_sec=10.0)
-        rec.set_sinks()  # closes the file, footer and all, before it is compacted
-    compact_recording(rrd_path)
-
-
 class RerunProcess:
     """A child process logging the mission to Rerun; :meth:`listener` is a Mission listener.
 
@@ -102,23 +90,25 @@ class RerunProcess:
     recording_id : names the recording in the viewer.
     """
 
-    BATCH_S = 0.05  # wall seconds of vehicle states collected per queue put
+    BATCH_S = 0.05  # wall seconds of vehicle states collected per frame
 
     def __init__(self, mode: RerunMode, rrd_path: Path, recording_id: str) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        self.events = ctx.Queue()
-        self.rrd_path = rrd_path
-        self.process = ctx.Process(target=_worker, name="plumefleet-rerun",
-                                   args=(self.events, mode, rrd_path, recording_id))  # fmt: skip
-        self.process.start()
+        spec = json.dumps({k: str(v) if isinstance(v, Path) else v
+                           for k, v in asdict(mode).items()})  # fmt: skip
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "gcs.rerun_process", spec, str(rrd_path), recording_id],
+            stdin=subprocess.PIPE, preexec_fn=die_with_parent)  # fmt: skip
+        assert self.process.stdin is not None
+        self._fd = self.process.stdin.fileno()
+        os.set_blocking(self._fd, False)
+        self._out = bytearray()
         self._batch: list[tuple[str, dict[str, Any]]] = []
         self._batch_wall = time.monotonic()
         self._gone = False
 
     def listener(self, kind: str, payload: dict[str, Any]) -> None:
-        """Collect one mission event; hand the child what was collected every ``BATCH_S``
-        wall seconds and at every event that is not a vehicle state (one put, one pickling,
-        one pipe write per batch)."""
+        """Collect one mission event; write what was collected every ``BATCH_S`` wall
+        seconds and at every event that is not a vehicle state."""
         if self._gone:
             return
         self._batch.append((kind, payload))
@@ -126,29 +116,77 @@ class RerunProcess:
         if kind == "vehicle" and now - self._batch_wall < self.BATCH_S:
             return
         self._batch_wall = now
-        if not self.process.is_alive():
-            self._gone = True
-            log.warning("the Rerun logger exited (code %s); the mission goes on without it",
-                        self.process.exitcode)  # fmt: skip
-            return
-        self.events.put(self._batch)
+        self._frame(pickle.dumps(self._batch, protocol=pickle.HIGHEST_PROTOCOL))
         self._batch = []
+        self._write()
+
+    def _frame(self, data: bytes) -> None:
+        self._out += _HEADER.pack(len(data))
+        self._out += data
+
+    def _write(self) -> None:
+        try:
+            while self._out:
+                written = os.write(self._fd, self._out)
+                del self._out[:written]
+        except BlockingIOError:
+            if len(self._out) > _MAX_BUFFERED:
+                self._give_up("it fell too far behind")
+        except (BrokenPipeError, OSError) as exc:
+            self._give_up(f"it exited (code {self.process.poll()}): {exc}")
+
+    def _give_up(self, why: str) -> None:
+        self._gone = True
+        self._out.clear()
+        log.warning("the Rerun logger stopped: %s; the mission goes on without it", why)
 
     def close(self, timeout_s: float = 60.0) -> None:
-        """Let the child log what is queued, flush and compact the file, then reap it."""
-        alive = self.process.is_alive()
-        if alive:
+        """Send what is left and the end frame, let the child flush and compact the file,
+        then reap it."""
+        if not self._gone and self.process.poll() is None:
             if self._batch:
-                self.events.put(self._batch)
-                self._batch = []
-            self.events.put(None)
-        else:
-            self.events.cancel_join_thread()  # nobody reads the pipe any more
-        self.events.close()
-        if alive:
-            self.events.join_thread()
-        self.process.join(timeout_s)
-        if self.process.is_alive():
+                self._frame(pickle.dumps(self._batch, protocol=pickle.HIGHEST_PROTOCOL))
+            self._frame(b"")
+            deadline = time.monotonic() + timeout_s
+            while self._out and not self._gone and time.monotonic() < deadline:
+                select.select([], [self._fd], [], max(0.0, deadline - time.monotonic()))
+                self._write()
+        with contextlib.suppress(OSError):
+            self.process.stdin.close()  # type: ignore[union-attr]
+        try:
+            self.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
             log.warning("the Rerun logger did not finish in %.0f s; stopping it", timeout_s)
             self.process.terminate()
-            self.process.join(10.0)
+            self.process.wait(10.0)
+
+
+def _stop(*_args: object) -> None:
+    raise SystemExit(0)
+
+
+def main(argv: list[str]) -> int:
+    """The child: ``python -m gcs.rerun_process MODE_JSON RRD_PATH RECORDING_ID``, frames
+    on stdin."""
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    from gcs.rerun_logger import RerunLogger
+    from gcs.rerun_output import open_recording
+
+    spec = json.loads(argv[0])
+    mode = RerunMode(spec["kind"], spec["url"], spec["port"],
+                     Path(spec["path"]) if spec["path"] else None)  # fmt: skip
+    rrd_path = Path(argv[1])
+    rec = open_recording(mode, rrd_path, argv[2])
+    live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
+    try:
+        log_batches(read_frames(sys.stdin.buffer), RerunLogger(rec, flush_s=0.25 if live else 2.0))
+    finally:
+        rec.flush(timeout_sec=10.0)
+        rec.set_sinks()  # closes the file, footer and all, before it is compacted
+    compact_recording(rrd_path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -148,8 +148,12 @@ def encode(kind: str, payload: dict[str, Any]) -> bytes:
     missing = [f for f in _KINDS[kind][1] if f not in payload]
     if missing:
         raise BusPayloadError(f"{kind} payload lacks {', '.join(missing)}")
-    doc = {"version": VERSION, **_finite(payload)}
-    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode("utf-8")
+    doc = {"version": VERSION, **payload}
+    try:
+        text = json.dumps(doc, allow_nan=False, separators=(",", ":"))
+    except ValueError:  # a NaN or infinity somewhere (rare): send those as null
+        text = json.dumps(_finite(doc), allow_nan=False, separators=(",", ":"))
+    return text.encode("utf-8")
 
 
 def decode(key: str, data: bytes) -> BusMessage:

@@ -19,7 +19,7 @@ from gcs.plume_slice import colour_ramp, plume_slice
 from gcs.recording_reader import read_recording
 from gcs.rerun_logger import RerunLogger, quaternion_xyzw
 from gcs.rerun_output import RerunModeError, parse_rerun_mode
-from gcs.rerun_process import log_until_closed
+from gcs.rerun_process import RerunProcess, log_batches, read_frames
 from gcs.zenoh_session import BusError, bus_config, open_session
 from protocol.bus import BusPayloadError, check_fleet_name, decode, encode, key_for
 from protocol.scenario import load_scenario, parse_scenario, scenario_to_dict
@@ -272,7 +272,7 @@ def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
                  "status": "search"}  # fmt: skip
         events.put([("samples", samples), ("iteration", state)])  # one batch of two
     events.put(None)
-    log_until_closed(events, RerunLogger(rec, flush_s=1000.0))  # one flush, at the end
+    log_batches(iter(events.get, None), RerunLogger(rec, flush_s=1000.0))  # one flush, at end
     rec.flush()
     del rec
     out = read_recording(rrd)
@@ -294,3 +294,40 @@ def test_the_example_zenoh_config_is_the_loopback_default():
     conf = json.loads(str(bus_config(str(ROOT / "docs" / "zenoh-example.json5"), "listen")))
     assert conf["mode"] == "peer" and conf["scouting"]["multicast"]["enabled"] is False
     assert conf["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+
+
+def test_frames_read_back_and_a_cut_stream_just_ends():
+    import io
+    import pickle
+    import struct
+
+    def frame(obj):
+        data = pickle.dumps(obj)
+        return struct.pack("<I", len(data)) + data
+
+    batches = [[("event", {"t": 0.0, "text": "a"})], [("event", {"t": 1.0, "text": "b"})]]
+    stream = b"".join(frame(b) for b in batches)
+    assert list(read_frames(io.BytesIO(stream + struct.pack("<I", 0)))) == batches
+    assert list(read_frames(io.BytesIO(stream[:-3]))) == batches[:1]  # a parent killed mid-frame
+
+
+def test_a_stopped_rerun_child_never_blocks_the_mission_and_loses_nothing(tmp_path):
+    import os
+    import signal
+
+    from gcs.rerun_output import RerunMode
+
+    rrd = tmp_path / "recording.rrd"
+    child = RerunProcess(RerunMode("save"), rrd, "unit")
+    os.kill(child.process.pid, signal.SIGSTOP)  # a child that reads nothing for a while
+    child.BATCH_S = 0.0  # a frame per event
+    try:
+        for k in range(6000):  # far more than a pipe holds (about 3 MB pickled)
+            child.listener("vehicle", {**STATE, "sysid": 1 + k % 3, "t": k * 0.01})
+        assert len(child._out) > 65536  # it buffered instead of waiting
+    finally:
+        os.kill(child.process.pid, signal.SIGCONT)
+    child.close()
+    assert child.process.returncode == 0
+    rows = read_recording(rrd).rows
+    assert sum(len(rows[f"/world/vehicles/{s}"]) for s in (1, 2, 3)) == 6000
