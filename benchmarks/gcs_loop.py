@@ -2,8 +2,8 @@
 versus off, for 6 and for 24 drones (real sitl processes over MAVLink, in one command).
 
 For each fleet size the same short mission (the paper scenario, at most 30 PSO iterations)
-flies twice, outputs off then on, at a speed-up the 2-core machine sustains for that many
-vehicles. Measured per run:
+flies ``--repeats`` times with the outputs off and as often on, alternating (off, on, on,
+off, ...), at a speed-up the 2-core machine sustains for that many vehicles. Per run:
 
 - ``gcs_cpu_per_sim_s``: CPU seconds of the ground-station process (every thread: the
   mission loop, the zenoh publishing thread and zenoh's own, the queue feeder) per sim
@@ -12,10 +12,11 @@ vehicles. Measured per run:
   ground station, on the other core when one is free);
 - ``tick_late_ms``: how late the search loop's guard ticks woke (mean, p99, max; wall ms).
 
-``ratio_gcs_cpu`` = on / off in the same command is the figure to quote; the aim is < 1.10,
-and no tick later than 5 ms with the outputs on. Prints one JSON object.
+``ratio_gcs_cpu`` = mean on / mean off in the same command is the figure to quote (the aim
+is < 1.10), ``ratio_total_cpu`` adds the Rerun child; ``max_tick_late_ms`` the latest tick
+(the aim: none beyond 5 ms with the outputs on). Prints one JSON object.
 
-    python benchmarks/gcs_loop.py [--sizes 6,24] [--iterations 30]
+    python benchmarks/gcs_loop.py [--sizes 6,24] [--iterations 30] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ SPEEDUP = {6: 2.0, 24: 0.5}
 def _cpu(who: int) -> float:
     usage = resource.getrusage(who)
     return usage.ru_utime + usage.ru_stime
+
+
+def _mean(runs: list[dict], key: str) -> float:
+    return sum(r[key] for r in runs) / len(runs)
 
 
 def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
@@ -88,6 +93,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="6,24")
     parser.add_argument("--iterations", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=2, help="runs of each, alternating")
     args = parser.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -96,18 +102,22 @@ def main() -> None:
         scenario_path.write_text(f"[pso]\nmax_iterations = {args.iterations}\n")
         for drones in (int(s) for s in args.sizes.split(",")):
             speedup = SPEEDUP.get(drones, 1.0)
-            off = fly_once(scenario_path, drones, speedup, False, tmp)
-            on = fly_once(scenario_path, drones, speedup, True, tmp)
+            runs: dict[bool, list[dict]] = {False: [], True: []}
+            for k in range(args.repeats):  # off, on, on, off, ...: drift hits both alike
+                for on in (False, True) if k % 2 == 0 else (True, False):
+                    runs[on].append(fly_once(scenario_path, drones, speedup, on, tmp))
+            gcs_off, gcs_on = (_mean(runs[on], "gcs_cpu_per_sim_s") for on in (False, True))
+            child_on = _mean(runs[True], "rerun_child_cpu_per_sim_s")
             results[str(drones)] = {
                 "speedup": speedup,
-                "off": off,
-                "on": on,
-                "ratio_gcs_cpu": round(on["gcs_cpu_per_sim_s"] / off["gcs_cpu_per_sim_s"], 3),
-                "ratio_total_cpu": round(
-                    (on["gcs_cpu_per_sim_s"] + on["rerun_child_cpu_per_sim_s"])
-                    / off["gcs_cpu_per_sim_s"],
-                    3,
-                ),
+                "off": runs[False],
+                "on": runs[True],
+                "ratio_gcs_cpu": round(gcs_on / gcs_off, 3),
+                "ratio_total_cpu": round((gcs_on + child_on) / gcs_off, 3),
+                "max_tick_late_ms": {
+                    "off": max(r["tick_late_ms"]["max"] for r in runs[False]),
+                    "on": max(r["tick_late_ms"]["max"] for r in runs[True]),
+                },
             }
             print(json.dumps({drones: results[str(drones)]}), file=sys.stderr, flush=True)
     print(json.dumps({"benchmark": "gcs_loop", "results": results}, indent=2))

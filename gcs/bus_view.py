@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs.rerun_output import RerunMode, open_recording, resolve_mode
+from gcs.rerun_output import RerunMode, resolve_mode
 from gcs.zenoh_session import open_session
 from protocol.bus import BusPayloadError, decode, key_for, subscription_key
 
@@ -71,12 +71,10 @@ def _number(value: object, spec: str) -> str:
 def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) -> int:
     """Follow the bus into Rerun until the mission's summary; returns the exit code.
     Raises gcs.zenoh_session.BusError or gcs.rerun_output.RerunModeError."""
-    from gcs.rerun_logger import RerunLogger
-    from gcs.rerun_process import log_batches
+    from gcs.rerun_process import record_batches
 
     follower = BusFollower(fleet)
     session = open_session(zenoh_spec, "connect")
-    rec = None
     try:
         sub = session.declare_subscriber(
             subscription_key(fleet),
@@ -88,18 +86,17 @@ def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) ->
                 follower.on_message(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
         out_dir.mkdir(parents=True, exist_ok=True)
         rrd = out_dir / "recording.rrd"
-        rec = open_recording(resolve_mode(rerun), rrd, f"view {time.strftime('%H:%M:%S')}")
+        mode = resolve_mode(rerun)
         print(f"-- view: following {subscription_key(fleet)} via {zenoh_spec}; "
               f"recording to {rrd}", file=sys.stderr)  # fmt: skip
         signal.signal(signal.SIGTERM, _interrupt)
         try:
-            log_batches(iter(follower.events.get, None), RerunLogger(rec))
+            record_batches(mode, rrd, f"view {time.strftime('%H:%M:%S')}",
+                           iter(follower.events.get, None))  # fmt: skip
         except KeyboardInterrupt:
             print("-- view: interrupted", file=sys.stderr)
         sub.undeclare()
     finally:
-        if rec is not None:
-            rec.flush(timeout_sec=10.0)
         session.close()
     s = follower.summary
     print(f"view: {follower.received} messages, {follower.rejected} rejected; "

@@ -25,6 +25,7 @@ mission clock for the rest) and ``pso_iteration``.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections import defaultdict
@@ -52,6 +53,7 @@ _PALETTE = [
     (0, 128, 128),
 ]
 _ATTITUDE = ("roll", "pitch", "yaw")
+log = logging.getLogger("plumefleet.rerun")
 
 
 def quaternion_xyzw(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -94,6 +96,7 @@ class RerunLogger:
         self._pending_states: dict[int, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
         self._pending_samples: dict[int, list[tuple[float, int, float]]] = defaultdict(list)
         self._pending_since: float | None = None
+        self.rejected = 0
         rec.log("world", rr.ViewCoordinates.FRD, static=True)
 
     # -- batches -----------------------------------------------------------------------------
@@ -102,19 +105,33 @@ class RerunLogger:
         together every ``flush_s`` wall seconds (few, large chunks: a small file and
         little work per drone); everything else is logged at once."""
         for kind, payload in events:
-            if kind == "vehicle":
-                self._note_vehicle(payload)
-                self._pending_states[payload["sysid"]].append((self.iteration, payload))
-            elif kind == "samples":
-                self._note_samples(payload)
-            else:
-                getattr(self, f"_on_{kind}", lambda _p: None)(payload)
+            try:
+                self._log_one(kind, payload)
+            except (TypeError, ValueError, KeyError, IndexError) as exc:
+                # a payload of the right shape with wrong contents (another program on the
+                # bus): skipped and counted, never the end of the view
+                self.rejected += 1
+                if self.rejected <= 5:
+                    log.warning("%s payload skipped: %s: %s", kind, type(exc).__name__, exc)
         if self._pending_states or self._pending_samples:
             now = time.monotonic()
             if self._pending_since is None:
                 self._pending_since = now
             if now - self._pending_since >= self.flush_s:
                 self.flush()
+
+    def _log_one(self, kind: str, payload: dict[str, Any]) -> None:
+        if kind == "vehicle":
+            float(payload["t"])  # checked before anything is kept: flush() must not fail
+            np.asarray(payload["position_ned"], dtype=float).reshape(3)
+            np.asarray(payload["attitude_rpy"], dtype=float).reshape(3)
+            [float(w) for w in payload.get("rotor_speeds") or []]
+            self._note_vehicle(payload)
+            self._pending_states[int(payload["sysid"])].append((self.iteration, payload))
+        elif kind == "samples":
+            self._note_samples(payload)
+        else:
+            getattr(self, f"_on_{kind}", lambda _p: None)(payload)
 
     def flush(self) -> None:
         """Send the columns that wait."""
@@ -207,15 +224,19 @@ class RerunLogger:
             )
 
     def _note_samples(self, payload: dict[str, Any]) -> None:
-        sysid = payload["sysid"]
-        if not payload["t"]:
+        sysid = int(payload["sysid"])
+        t = [float(v) for v in payload["t"]]
+        values = [float(v) for v in payload["concentration"]]
+        if len(values) != len(t):
+            raise ValueError("t and concentration differ in length")
+        if not t:
             return
         if sysid not in self.latest_position:
+            last = np.asarray(payload["position_ned"][-1], dtype=float).reshape(3)
             self._declare_vehicle(sysid)
-            self.latest_position[sysid] = payload["position_ned"][-1]
-        pending = self._pending_samples[sysid]
-        pending.extend(zip(payload["t"], [self.iteration] * len(payload["t"]),
-                           payload["concentration"], strict=True))  # fmt: skip
+            self.latest_position[sysid] = last.tolist()
+        rows = zip(t, [self.iteration] * len(t), values, strict=True)
+        self._pending_samples[sysid].extend(rows)
 
     def _send_samples(self, sysid: int, rows: list[tuple[float, int, float]]) -> None:
         t, k, value = (np.asarray(col, dtype=float) for col in zip(*rows, strict=True))

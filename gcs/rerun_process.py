@@ -6,7 +6,7 @@ non-blocking: what the pipe cannot take at once waits in a buffer for the next w
 PSO loop never waits for the child and there is no extra thread. The child
 (``python -m gcs.rerun_process``) turns them into Rerun data (gcs/rerun_logger.py), writes
 ``recording.rrd`` as it goes, flushes it when the stream ends or it gets SIGTERM, compacts
-it at the end, and dies with its parent.
+it at the end, runs at a lower priority (nice 10) and dies with its parent.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import Any, BinaryIO
 from gcs.child_process import die_with_parent
 from gcs.rerun_output import RerunMode, viewer_executable
 
-__all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames"]
+__all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames", "record_batches"]
 
 log = logging.getLogger("plumefleet.rerun")
 
@@ -80,6 +80,12 @@ def compact_recording(rrd_path: Path) -> None:
         log.warning("could not compact %s; it is kept as written", rrd_path)
 
 
+def _background_child() -> None:
+    """The child dies with the ground station and yields the CPU to it and the vehicles."""
+    die_with_parent()
+    os.nice(10)
+
+
 class RerunProcess:
     """A child process logging the mission to Rerun; :meth:`listener` is a Mission listener.
 
@@ -97,7 +103,7 @@ class RerunProcess:
                            for k, v in asdict(mode).items()})  # fmt: skip
         self.process = subprocess.Popen(
             [sys.executable, "-m", "gcs.rerun_process", spec, str(rrd_path), recording_id],
-            stdin=subprocess.PIPE, preexec_fn=die_with_parent)  # fmt: skip
+            stdin=subprocess.PIPE, preexec_fn=_background_child)  # fmt: skip
         assert self.process.stdin is not None
         self._fd = self.process.stdin.fileno()
         os.set_blocking(self._fd, False)
@@ -165,26 +171,33 @@ def _stop(*_args: object) -> None:
     raise SystemExit(0)
 
 
+def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
+                   batches: Iterable[list[tuple[str, dict[str, Any]]]]) -> None:  # fmt: skip
+    """Log every batch to a recording (``rrd_path`` and the sink ``mode`` names, resolved),
+    then close the file, footer and all, and compact it; the file is complete however the
+    batches end (also on KeyboardInterrupt or SystemExit, which then propagate)."""
+    from gcs.rerun_logger import RerunLogger
+    from gcs.rerun_output import open_recording
+
+    rec = open_recording(mode, rrd_path, recording_id)
+    live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
+    try:
+        log_batches(batches, RerunLogger(rec, flush_s=0.25 if live else 2.0))
+    finally:
+        rec.flush(timeout_sec=10.0)
+        rec.set_sinks()
+        compact_recording(rrd_path)
+
+
 def main(argv: list[str]) -> int:
     """The child: ``python -m gcs.rerun_process MODE_JSON RRD_PATH RECORDING_ID``, frames
     on stdin."""
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
-    from gcs.rerun_logger import RerunLogger
-    from gcs.rerun_output import open_recording
-
     spec = json.loads(argv[0])
     mode = RerunMode(spec["kind"], spec["url"], spec["port"],
                      Path(spec["path"]) if spec["path"] else None)  # fmt: skip
-    rrd_path = Path(argv[1])
-    rec = open_recording(mode, rrd_path, argv[2])
-    live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
-    try:
-        log_batches(read_frames(sys.stdin.buffer), RerunLogger(rec, flush_s=0.25 if live else 2.0))
-    finally:
-        rec.flush(timeout_sec=10.0)
-        rec.set_sinks()  # closes the file, footer and all, before it is compacted
-    compact_recording(rrd_path)
+    record_batches(mode, Path(argv[1]), argv[2], read_frames(sys.stdin.buffer))
     return 0
 
 

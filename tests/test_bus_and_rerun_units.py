@@ -274,7 +274,7 @@ def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
     events.put(None)
     log_batches(iter(events.get, None), RerunLogger(rec, flush_s=1000.0))  # one flush, at end
     rec.flush()
-    del rec
+    rec.set_sinks()  # closes the file and writes its footer
     out = read_recording(rrd)
     assert len(out.rows["/world/vehicles/1"]) == 30
     assert out.column("/metrics/altitude/2", "Scalars:scalars")[0] == [pytest.approx(19.0)]
@@ -331,3 +331,24 @@ def test_a_stopped_rerun_child_never_blocks_the_mission_and_loses_nothing(tmp_pa
     assert child.process.returncode == 0
     rows = read_recording(rrd).rows
     assert sum(len(rows[f"/world/vehicles/{s}"]) for s in (1, 2, 3)) == 6000
+
+
+def test_logger_skips_payloads_with_wrong_contents_and_keeps_going(tmp_path):
+    rrd = tmp_path / "t.rrd"
+    rec = rr.RecordingStream("plumefleet-test", recording_id="bad")
+    rec.set_sinks(rr.FileSink(str(rrd)))
+    logger = RerunLogger(rec)
+    logger.log_batch([
+        ("vehicle", {**STATE, "position_ned": "north-ish"}),
+        ("vehicle", {**STATE, "rotor_speeds": ["fast"] * 4}),
+        ("samples", {"sysid": 3, "t": [1.0], "position_ned": [[1, 2, 3]], "concentration": ["x"]}),
+        ("samples", {"sysid": 3, "t": [1.0, 2.0], "position_ned": [[1, 2, 3]],
+                     "concentration": [1.0]}),
+        ("iteration", {"iteration": "first", "t": 0.0}),
+        ("vehicle", STATE),
+    ])  # fmt: skip
+    logger.flush()
+    rec.flush()
+    rec.set_sinks()  # closes the file and writes its footer
+    assert logger.rejected == 5
+    assert len(read_recording(rrd).rows["/world/vehicles/3"]) == 1
