@@ -3,11 +3,14 @@ versus off, for 6 and for 24 drones (real sitl processes over MAVLink, in one co
 
 For each fleet size the same short mission (the paper scenario, at most 30 PSO iterations)
 flies ``--repeats`` times with the outputs off and as often on, alternating (off, on, on,
-off, ...), at a speed-up the 2-core machine sustains for that many vehicles. Per run:
+off, ...), at a speed-up the 2-core machine sustains for that many vehicles; with the
+outputs on, a subscriber process takes every bus message (so all are encoded and sent).
+Per run:
 
 - ``gcs_cpu_per_sim_s``: CPU seconds of the ground-station process (every thread: the
-  mission loop, the zenoh publishing thread and zenoh's own, the queue feeder) per sim
+  mission loop, the bus's publishing thread and zenoh's own threads) per sim
   second flown; ``gcs_loop_thread_cpu_per_sim_s``: of that, the mission loop's thread;
+  ``bus_thread_cpu_per_sim_s``: the bus's publishing thread (the rest is zenoh's own);
 - ``rerun_child_cpu_per_sim_s``: the Rerun logger's own process (on: it runs beside the
   ground station, on the other core when one is free);
 - ``tick_late_ms``: how late the search loop's guard ticks woke (mean, p99, max; wall ms).
@@ -25,6 +28,7 @@ import argparse
 import asyncio
 import json
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,6 +42,18 @@ from gcs.rerun_output import RerunMode
 from gcs.runner import fly
 from gcs.starts import start_positions
 from protocol.scenario import load_scenario
+
+# a consumer of everything on the bus, so that every message is encoded and sent
+SUBSCRIBER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+sub = s.declare_subscriber("plumefleet/**", lambda sample: None)
+time.sleep(3600)
+"""
 
 # sim seconds per wall second each fleet size can hold here (24 vehicles take about a core)
 SPEEDUP = {6: 2.0, 24: 0.5}
@@ -57,9 +73,11 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
     scenario = load_scenario(str(scenario_path))
     out = tmp / f"{drones}-{'on' if outputs_on else 'off'}"
     fleet = SitlFleet(str(scenario_path), out, speedup, seed=0)
+    subscriber = None
     if outputs_on:
-        live = open_live_outputs(RerunMode("save"), f"tcp/127.0.0.1:{free_tcp_port()}",
-                                 "bench", out)  # fmt: skip
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        live = open_live_outputs(RerunMode("save"), endpoint, "bench", out)
+        subscriber = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint])
     else:
         live = open_live_outputs(RerunMode("off"), "off", "bench", out)
     try:
@@ -70,12 +88,16 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
                                   listeners=live.listeners))  # fmt: skip
         gcs_cpu = _cpu(resource.RUSAGE_SELF) - cpu0
         main_cpu = time.thread_time() - main0
+        bus_cpu = live.bus.thread_cpu_s if live.bus is not None else 0.0
         children0 = _cpu(resource.RUSAGE_CHILDREN)
         live.close()  # reaps the Rerun child before any sitl process is reaped
         rerun_cpu = _cpu(resource.RUSAGE_CHILDREN) - children0
     finally:
         live.close()
         fleet.stop()
+        if subscriber is not None:
+            subscriber.terminate()
+            subscriber.wait(10)
     sim_s = summary["sim_time_s"]
     return {
         "outputs": "on" if outputs_on else "off",
@@ -83,6 +105,7 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
         "sim_time_s": sim_s,
         "gcs_cpu_per_sim_s": round(gcs_cpu / sim_s, 5),
         "gcs_loop_thread_cpu_per_sim_s": round(main_cpu / sim_s, 5),
+        "bus_thread_cpu_per_sim_s": round(bus_cpu / sim_s, 5),
         "rerun_child_cpu_per_sim_s": round(rerun_cpu / sim_s, 5),
         "tick_late_ms": summary["gcs_tick_late_ms"],
         "recording_bytes": (out / "recording.rrd").stat().st_size if outputs_on else 0,

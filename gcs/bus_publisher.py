@@ -3,7 +3,8 @@
 The mission calls :meth:`BusPublisher.listener` from its loop; that only rate-limits and
 queues (bounded; a full queue drops the newest message and counts it). A thread of its own
 encodes and puts each message with ``CongestionControl.DROP``, so a slow or absent
-subscriber never blocks or slows the PSO loop. ``mission/summary`` and ``mission/scenario``
+subscriber never blocks or slows the PSO loop; a key nobody subscribes to is not even
+encoded. ``mission/summary`` and ``mission/scenario``
 are also queryables answering with the latest payload (keys in protocol/bus.py).
 """
 
@@ -52,6 +53,8 @@ class BusPublisher:
         self.poll_s = poll_s
         self.dropped = 0
         self.published = 0
+        self.unheard = 0
+        self.thread_cpu_s = 0.0  # CPU the publishing thread has used
         self._last_state_t: dict[int, float] = {}
         self.queue_size = queue_size
         self._pending: deque[tuple[str, dict[str, Any]]] = deque()
@@ -88,6 +91,7 @@ class BusPublisher:
             closing = self._closing.is_set()
             while self._pending:
                 self._publish(*self._pending.popleft())
+            self.thread_cpu_s = time.thread_time()
             if closing:
                 return
             time.sleep(self.poll_s)
@@ -96,17 +100,20 @@ class BusPublisher:
         sysid = payload.get("sysid") if kind in ("vehicle", "samples") else None
         key = key_for(self.fleet, kind, sysid)
         try:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._publishers[key] = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.DROP
+                )
+            if kind not in _LATEST and not pub.matching_status.matching:
+                self.unheard += 1  # nobody subscribes to it: not even encoded
+                return
             data = encode(kind, payload)
             if kind in _LATEST:
                 with self._lock:
                     self._latest[kind] = data
             if kind == "summary":
                 self._summary_wall = time.monotonic()
-            pub = self._publishers.get(key)
-            if pub is None:
-                pub = self._publishers[key] = self.session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.DROP
-                )
             pub.put(data)
             self.published += 1
         except Exception:  # the bus must never take the mission down

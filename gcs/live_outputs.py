@@ -25,6 +25,7 @@ class LiveOutputs:
 
     listeners: list[Callable[[str, dict[str, Any]], None]] = field(default_factory=list)
     rrd_path: Path | None = None
+    bus: Any = None  # the BusPublisher, when the bus is on
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:
@@ -50,7 +51,8 @@ def open_live_outputs(
             from gcs.bus_publisher import BusPublisher
             from gcs.zenoh_session import open_session
 
-            bus = BusPublisher(open_session(zenoh_spec, "listen"), fleet, state_rate_hz)
+            bus = outputs.bus = BusPublisher(open_session(zenoh_spec, "listen"), fleet,
+                                             state_rate_hz)  # fmt: skip
             outputs.listeners.append(bus.listener)
             outputs._closers.append(bus.close)
         if rerun.kind != "off":

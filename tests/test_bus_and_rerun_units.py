@@ -6,6 +6,7 @@ import math
 import queue
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -119,6 +120,16 @@ def bus_pair():
     reader.close()
 
 
+def test_nothing_is_encoded_for_keys_nobody_subscribes_to(bus_pair):
+    gcs, _ = bus_pair
+    pub = BusPublisher(gcs, "t4")
+    for k in range(5):
+        pub.listener("vehicle", {**STATE, "t": float(k)})
+    pub.listener("summary", {"converged": True, "iterations": 1})  # kept for the queryable
+    pub.close(linger_s=0.0)
+    assert (pub.unheard, pub.published) == (5, 1)
+
+
 def test_publisher_caps_the_state_rate_and_answers_the_summary_query(bus_pair):
     gcs, reader = bus_pair
     got: queue.Queue = queue.Queue()
@@ -146,6 +157,8 @@ def test_a_stalled_bus_drops_messages_and_never_blocks_the_caller(bus_pair):
     entered = threading.Event()
 
     class StalledPublisher:  # stands in for a zenoh put stuck on a congested link
+        matching_status = types.SimpleNamespace(matching=True)
+
         def put(self, _data):
             entered.set()
             release.wait(10)
