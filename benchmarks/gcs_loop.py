@@ -36,6 +36,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from gcs.child_process import die_with_parent
 from gcs.launcher import SitlFleet, free_tcp_port
 from gcs.live_outputs import open_live_outputs
 from gcs.rerun_output import RerunMode
@@ -77,7 +78,8 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
     if outputs_on:
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         live = open_live_outputs(RerunMode("save"), endpoint, "bench", out)
-        subscriber = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint])
+        subscriber = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint],
+                                      preexec_fn=die_with_parent)  # fmt: skip
     else:
         live = open_live_outputs(RerunMode("off"), "off", "bench", out)
     try:

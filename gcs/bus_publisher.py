@@ -45,7 +45,7 @@ class BusPublisher:
         fleet: str,
         state_rate_hz: float = 10.0,
         queue_size: int = 4096,
-        poll_s: float = 0.02,
+        poll_s: float = 0.1,
     ) -> None:
         self.session = session
         self.fleet = fleet

@@ -214,3 +214,10 @@ def test_view_refuses_to_run_without_bus_or_output():
 
 def test_every_bus_time_is_finite_in_the_summary(live_run):
     assert all(math.isfinite(v) for v in live_run["summary"]["gcs_tick_late_ms"].values())
+
+
+def test_python_dash_m_gcs_is_the_gcs_command():
+    result = subprocess.run([sys.executable, "-m", "gcs", "--rerun", "sideways"], cwd=ROOT,
+                            capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.startswith("usage: plumefleet gcs") or "plumefleet gcs:" in result.stderr
