@@ -5,8 +5,9 @@ seconds writes them, pickled in one length-prefixed frame, to the child's stdin.
 non-blocking: what the pipe cannot take at once waits in a buffer for the next write, so the
 PSO loop never waits for the child and there is no extra thread. The child
 (``python -m gcs.rerun_process``) turns them into Rerun data (gcs/rerun_logger.py), writes
-``recording.rrd`` as it goes, flushes it when the stream ends or it gets SIGTERM, compacts
-it at the end, runs at a lower priority (nice 10) and dies with its parent.
+``recording.rrd`` as it goes, and at the end of its input (the end frame, or end of file when
+the ground station died: what is still in the pipe is logged too) flushes, closes and
+compacts it. It runs at a lower priority (nice 10).
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from gcs.child_process import die_with_parent
 from gcs.rerun_output import RerunMode, viewer_executable
 
 __all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames", "record_batches"]
@@ -81,8 +81,7 @@ def compact_recording(rrd_path: Path) -> None:
 
 
 def _background_child() -> None:
-    """The child dies with the ground station and yields the CPU to it and the vehicles."""
-    die_with_parent()
+    """The child yields the CPU to the ground station and the vehicles."""
     os.nice(10)
 
 
@@ -163,12 +162,8 @@ class RerunProcess:
             self.process.wait(timeout_s)
         except subprocess.TimeoutExpired:
             log.warning("the Rerun logger did not finish in %.0f s; stopping it", timeout_s)
-            self.process.terminate()
+            self.process.kill()
             self.process.wait(10.0)
-
-
-def _stop(*_args: object) -> None:
-    raise SystemExit(0)
 
 
 def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
@@ -192,8 +187,11 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
 def main(argv: list[str]) -> int:
     """The child: ``python -m gcs.rerun_process MODE_JSON RRD_PATH RECORDING_ID``, frames
     on stdin."""
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    # it ends when its input does: at the end frame, or at end of file when the ground station
+    # died (the pipe still holds what it wrote, and that is logged too); Ctrl-C and SIGTERM
+    # would cut that short
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     spec = json.loads(argv[0])
     mode = RerunMode(spec["kind"], spec["url"], spec["port"],
                      Path(spec["path"]) if spec["path"] else None)  # fmt: skip

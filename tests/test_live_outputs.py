@@ -7,6 +7,7 @@ import math
 import socket
 import subprocess
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -221,3 +222,41 @@ def test_python_dash_m_gcs_is_the_gcs_command():
                             capture_output=True, text=True, timeout=60)  # fmt: skip
     assert result.returncode == 2
     assert result.stderr.startswith("usage: plumefleet gcs") or "plumefleet gcs:" in result.stderr
+
+
+def test_a_killed_ground_station_leaves_a_readable_recording(tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "gcs.cli", "run", "--speedup", "5", "--out", str(out),
+           "--zenoh", "off"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:
+            if "iteration    3/" in line:
+                break
+        proc.kill()  # no clean-up of its own: the children get SIGTERM from the kernel
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while logger_pids(out) and time.monotonic() < deadline:
+            time.sleep(0.2)
+    finally:
+        stop_process(proc)
+    assert logger_pids(out) == []
+    rec = read_recording(out / "recording.rrd")
+    texts = [r["TextLog:text"][0] for r in rec.rows["/events"]]
+    assert "mission: search" in texts
+    assert len(rec.rows["/metrics/concentration/1"]) > 0
+    assert len(rec.rows["/world/vehicles/1"]) > 10
+
+
+def logger_pids(out: Path) -> list[int]:
+    """PIDs of live Rerun logger children writing under ``out``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
+            except OSError:
+                continue
+            if "gcs.rerun_process" in cmd and str(out) in cmd:
+                pids.append(int(entry.name))
+    return pids

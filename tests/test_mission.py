@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from mavclient import ROOT, SitlProcess, free_udp_port, run_plumefleet
 
+from gcs.recording_reader import read_recording
 from gcs.starts import start_positions
 from protocol.scenario import load_scenario
 
@@ -68,6 +69,11 @@ def test_run_paper_converges_lands_and_leaves_its_outputs(tmp_path):
     assert "iteration" in result.stderr and "spread" in result.stderr
     assert "mission: converged" in result.stderr
     assert sitl_pids_for(out) == []
+    # the defaults: --rerun auto with no display only saves; the bus was on its default port
+    assert "-- rerun: auto, recording to" in result.stderr
+    assert (out / "recording.rrd").stat().st_size > 100_000
+    assert "-- bus: plumefleet/default/** on tcp/127.0.0.1:7447" in result.stderr
+    assert not (out / "recording.rrd.tmp").exists()  # compacted and replaced
 
 
 def test_ctrl_c_stops_every_process_it_started(tmp_path):
@@ -77,7 +83,7 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path):
     try:
         deadline = time.monotonic() + 120
         for line in proc.stderr:
-            if "mission: search" in line or time.monotonic() > deadline:
+            if "iteration    3/" in line or time.monotonic() > deadline:
                 break
         assert len(sitl_pids_for(out)) == 6
         proc.send_signal(signal.SIGINT)
@@ -89,6 +95,13 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path):
     assert proc.returncode != 0
     time.sleep(0.5)
     assert sitl_pids_for(out) == []
+    # what was recorded is all there: the readings in samples.csv and in recording.rrd
+    with (out / "samples.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["sysid"] == "1"]
+    rec = read_recording(out / "recording.rrd")
+    assert len(rows) > 0
+    assert len(rec.rows["/metrics/concentration/1"]) == len(rows)
+    assert "mission: search" in [r["TextLog:text"][0] for r in rec.rows["/events"]]
 
 
 def test_listening_gcs_with_model_sensor_and_a_lost_vehicle_that_returns(tmp_path):
