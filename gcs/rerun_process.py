@@ -28,6 +28,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from gcs.child_process import stop_process_group
 from gcs.rerun_output import RerunMode, viewer_executable
 
 __all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames", "record_batches"]
@@ -60,7 +61,7 @@ def read_frames(stream: BinaryIO) -> Iterator[list[tuple[str, dict[str, Any]]]]:
         yield pickle.loads(data)
 
 
-def compact_recording(rrd_path: Path) -> None:
+def compact_recording(rrd_path: Path, timeout_s: float = 120.0) -> None:
     """Merge the recording's many small chunks (``rerun rrd optimize``), replacing the file
     only when that worked: a live view wants small chunks, a file few large ones."""
     exe = viewer_executable()
@@ -68,10 +69,16 @@ def compact_recording(rrd_path: Path) -> None:
         return
     tmp = rrd_path.with_name(rrd_path.name + ".tmp")
     try:
-        done = subprocess.run([exe, "rrd", "optimize", str(rrd_path), "-o", str(tmp)],
-                              capture_output=True, timeout=120, check=False)  # fmt: skip
-        ok = done.returncode == 0 and tmp.is_file() and tmp.stat().st_size > 0
-    except (OSError, subprocess.TimeoutExpired):
+        proc = subprocess.Popen([exe, "rrd", "optimize", str(rrd_path), "-o", str(tmp)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)  # fmt: skip
+    except OSError:
+        proc = None
+    try:
+        ok = proc is not None and proc.wait(timeout_s) == 0 and tmp.is_file()
+        ok = ok and tmp.stat().st_size > 0
+    except subprocess.TimeoutExpired:
+        stop_process_group(proc)  # type: ignore[arg-type]
         ok = False
     if ok:
         os.replace(tmp, rrd_path)

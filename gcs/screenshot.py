@@ -15,6 +15,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from gcs.child_process import stop_process_group
 from gcs.launcher import free_tcp_port
 from gcs.rerun_output import port_open, viewer_executable
 
@@ -50,7 +51,8 @@ def screenshot(rrd: Path, png: Path, size: str = "1400x900", at_s: float | None 
     port = free_tcp_port()
     viewer = subprocess.Popen([exe, "--bind", "127.0.0.1", "--headless", "--window-size", size,
                                "--port", str(port)], stdin=subprocess.DEVNULL,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              start_new_session=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 30.0
         while not port_open(port):
@@ -70,12 +72,7 @@ def screenshot(rrd: Path, png: Path, size: str = "1400x900", at_s: float | None 
         png.parent.mkdir(parents=True, exist_ok=True)
         client.save_screenshot(str(png.resolve()))
     finally:
-        viewer.terminate()
-        try:
-            viewer.wait(10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait(10)
+        stop_process_group(viewer)
     if not png.is_file():
         raise ScreenshotError("the viewer wrote no image")
     return png
