@@ -38,6 +38,21 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
             proc.wait(timeout=timeout_s)
 
 
+def pids_with_args(*needles: str) -> list[int]:
+    """PIDs of live processes whose command line holds every one of ``needles``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if all(n in cmd for n in needles):
+            pids.append(int(entry.name))
+    return pids
+
+
 def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
     """``plumefleet ARGS`` in a child process; returns the CompletedProcess (text)."""
     return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,

@@ -12,7 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-from mavclient import ROOT, run_plumefleet, stop_process
+from mavclient import ROOT, pids_with_args, run_plumefleet, stop_process
 
 from gcs.launcher import free_tcp_port
 from gcs.recording_reader import read_recording
@@ -250,13 +250,4 @@ def test_a_killed_ground_station_leaves_a_readable_recording(tmp_path):
 
 def logger_pids(out: Path) -> list[int]:
     """PIDs of live Rerun logger children writing under ``out``."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
-            except OSError:
-                continue
-            if "gcs.rerun_process" in cmd and str(out) in cmd:
-                pids.append(int(entry.name))
-    return pids
+    return pids_with_args("gcs.rerun_process", str(out))

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mavclient import ROOT, SitlProcess, free_udp_port, run_plumefleet
+from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet
 
 from gcs.recording_reader import read_recording
 from gcs.starts import start_positions
@@ -33,17 +33,7 @@ def plumefleet(*args, timeout=400):
 
 def sitl_pids_for(out: Path) -> list[int]:
     """PIDs of live sitl processes whose parameter files live under ``out``."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
-        except OSError:
-            continue
-        if "sitl" in cmd and str(out) in cmd:
-            pids.append(int(entry.name))
-    return pids
+    return pids_with_args("sitl", str(out))
 
 
 def test_run_paper_converges_lands_and_leaves_its_outputs(tmp_path):
