@@ -187,7 +187,7 @@ def _configure_logging() -> None:
 def _open_live(args: argparse.Namespace, prog: str):
     """The bus and Rerun outputs the arguments ask for, or None after a one-line error."""
     from gcs.live_outputs import open_live_outputs
-    from gcs.rerun_output import RerunModeError
+    from gcs.rerun_output import RerunModeError, viewer_url
     from gcs.zenoh_session import BusError
 
     try:
@@ -198,8 +198,7 @@ def _open_live(args: argparse.Namespace, prog: str):
     if args.zenoh != "off":
         print(f"-- bus: plumefleet/{args.fleet}/** on {args.zenoh}", file=sys.stderr)
     if live.rrd_path is not None:
-        serve_url = f"rerun+http://127.0.0.1:{args.rerun.port}/proxy"
-        where = {"serve": f"; viewers: rerun --connect {serve_url}",
+        where = {"serve": f"; viewers: rerun --connect {viewer_url(args.rerun.port)}",
                  "connect": f"; to {args.rerun.url}"}.get(args.rerun.kind, "")  # fmt: skip
         print(f"-- rerun: {args.rerun.kind}, recording to {live.rrd_path}{where}", file=sys.stderr)
     return live

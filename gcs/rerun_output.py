@@ -28,6 +28,8 @@ __all__ = [
     "port_open",
     "resolve_mode",
     "viewer_executable",
+    "viewer_url",
+    "wait_for_port",
 ]
 
 DEFAULT_VIEWER_PORT = 9876
@@ -58,7 +60,7 @@ def parse_rerun_mode(text: str) -> RerunMode:
             f"--rerun {text}: expected one of auto, spawn, connect:URL, serve, save:FILE, off"
         )
     if kind == "connect":
-        url = arg or f"rerun+http://127.0.0.1:{DEFAULT_VIEWER_PORT}/proxy"
+        url = arg or viewer_url(DEFAULT_VIEWER_PORT)
         if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
             raise RerunModeError(f"--rerun {text}: URL must look like rerun+http://HOST:PORT/proxy")
         return RerunMode(kind, url=url)
@@ -92,10 +94,26 @@ def port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def viewer_url(port: int) -> str:
+    """The gRPC URL of a viewer or server on 127.0.0.1:``port``."""
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def wait_for_port(port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
+    """Wait until 127.0.0.1:``port`` accepts connections (True), ``timeout_s`` passes or
+    ``proc``, the process meant to open it, exits (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not port_open(port):
+        if time.monotonic() > deadline or (proc is not None and proc.poll() is not None):
+            return False
+        time.sleep(0.2)
+    return True
+
+
 def launch_viewer(port: int = DEFAULT_VIEWER_PORT, timeout_s: float = 20.0) -> str:
     """Start a Rerun viewer on 127.0.0.1:``port`` unless one already listens there;
     returns its URL. The viewer outlives the mission (the user closes it)."""
-    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    url = viewer_url(port)
     if port_open(port):
         return url
     exe = viewer_executable()
@@ -110,11 +128,8 @@ def launch_viewer(port: int = DEFAULT_VIEWER_PORT, timeout_s: float = 20.0) -> s
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if port_open(port):
-            return url
-        time.sleep(0.2)
+    if wait_for_port(port, timeout_s):
+        return url
     raise RerunModeError(f"--rerun spawn: the viewer did not open port {port} in {timeout_s:.0f} s")
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from gcs.child_process import stop_process_group
 from gcs.launcher import free_tcp_port
-from gcs.rerun_output import port_open, viewer_executable
+from gcs.rerun_output import viewer_executable, viewer_url, wait_for_port
 
 __all__ = ["ScreenshotError", "last_iteration_time", "screenshot"]
 
@@ -54,17 +54,17 @@ def screenshot(rrd: Path, png: Path, size: str = "1400x900", at_s: float | None 
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               start_new_session=True)  # fmt: skip
     try:
-        deadline = time.monotonic() + 30.0
-        while not port_open(port):
-            if viewer.poll() is not None or time.monotonic() > deadline:
-                err = viewer.stderr.read().decode(errors="replace") if viewer.stderr else ""
-                last = err.strip().splitlines()[-1] if err.strip() else "no output"
-                raise ScreenshotError(f"the headless viewer did not start: {last} (no Vulkan "
-                                      "driver? apt-get install mesa-vulkan-drivers)")  # fmt: skip
-            time.sleep(0.2)
-        client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+        if not wait_for_port(port, 30.0, viewer):
+            if viewer.poll() is None:
+                stop_process_group(viewer)
+            err = viewer.stderr.read().decode(errors="replace") if viewer.stderr else ""
+            last = err.strip().splitlines()[-1] if err.strip() else "no output"
+            raise ScreenshotError(f"the headless viewer did not start: {last} (no Vulkan "
+                                  "driver? apt-get install mesa-vulkan-drivers)")  # fmt: skip
+        client = ViewerClient.connect(viewer_url(port))
         client.open(str(rrd.resolve()))
-        while client.get_state().loading and time.monotonic() < deadline + 60.0:
+        deadline = time.monotonic() + 60.0
+        while client.get_state().loading and time.monotonic() < deadline:
             time.sleep(0.2)
         if at_s is not None:
             client.set_time("sim_time", duration=at_s, play_state="paused")

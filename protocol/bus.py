@@ -89,16 +89,10 @@ _KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "scenario": ("mission/scenario", ("source", "scenario")),
     "event": ("events", ("t", "text")),
 }
+_KIND_OF_TEMPLATE = {template: kind for kind, (template, _) in _KINDS.items()}
 _KEY_PATTERN = re.compile(
-    rf"{ROOT}/(?P<fleet>[A-Za-z0-9_-]+)/(?:vehicle/(?P<sysid>\d+)/(?P<vkind>state|samples)"
-    r"|(?P<rest>mission/state|mission/summary|mission/scenario|events))"
+    rf"{ROOT}/(?P<fleet>[A-Za-z0-9_-]+)/(?:vehicle/(?P<sysid>\d+)/(?P<leaf>[a-z]+)|(?P<rest>.+))"
 )
-_REST_KIND = {
-    "mission/state": "iteration",
-    "mission/summary": "summary",
-    "mission/scenario": "scenario",
-    "events": "event",
-}
 
 
 class BusPayloadError(ValueError):
@@ -159,13 +153,12 @@ def encode(kind: str, payload: dict[str, Any]) -> bytes:
 def decode(key: str, data: bytes) -> BusMessage:
     """Parse a message received under ``key``; raises BusPayloadError saying what is wrong."""
     match = _KEY_PATTERN.fullmatch(key)
-    if match is None:
+    template = None
+    if match is not None:
+        template = f"vehicle/{{sysid}}/{match['leaf']}" if match["sysid"] else match["rest"]
+    kind = _KIND_OF_TEMPLATE.get(template)
+    if match is None or kind is None:
         raise BusPayloadError(f"{key}: not a plumefleet key")
-    kind = (
-        _REST_KIND[match["rest"]]
-        if match["rest"]
-        else ("vehicle" if match["vkind"] == "state" else "samples")
-    )
     try:
         doc = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:

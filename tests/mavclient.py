@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -16,15 +15,14 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+from gcs.launcher import free_udp_ports
 from protocol.mavlink import mavlink as mav
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_udp_ports(1)[0]
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet
+from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet, stop_process
 
 from gcs.recording_reader import read_recording
 from gcs.starts import start_positions
@@ -79,9 +79,7 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path):
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
     assert proc.returncode != 0
     time.sleep(0.5)
     assert sitl_pids_for(out) == []
@@ -125,9 +123,7 @@ def test_listening_gcs_with_model_sensor_and_a_lost_vehicle_that_returns(tmp_pat
         rest = gcs.stderr.read()
         gcs.wait(timeout=300)
     finally:
-        if gcs.poll() is None:
-            gcs.kill()
-            gcs.wait()
+        stop_process(gcs)
         for s in sitls:
             os.kill(s.proc.pid, signal.SIGCONT)
             s.close()
@@ -163,9 +159,7 @@ def test_mission_fails_cleanly_when_fewer_than_two_remain(tmp_path):
         gcs.stderr.read()
         gcs.wait(timeout=120)
     finally:
-        if gcs.poll() is None:
-            gcs.kill()
-            gcs.wait()
+        stop_process(gcs)
         for s in sitls:
             s.close()
     assert gcs.returncode == 1
