@@ -318,11 +318,13 @@ def _add_screenshot_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_screenshot(args: argparse.Namespace) -> int:
-    from gcs.screenshot import ScreenshotError, screenshot
+    from gcs.screenshot import ScreenshotError, ScreenshotInputError, screenshot
 
     try:
         print(screenshot(args.recording, args.to, args.size, args.at))
-    except ScreenshotError as exc:
+    except ScreenshotInputError as exc:
+        return fail("screenshot", exc)
+    except ScreenshotError as exc:  # the machine cannot render: not the user's arguments
         fail("screenshot", exc)
         return 1
     return 0

@@ -19,11 +19,15 @@ from gcs.child_process import stop_process_group
 from gcs.launcher import free_tcp_port
 from gcs.rerun_output import viewer_executable, viewer_url, wait_for_port
 
-__all__ = ["ScreenshotError", "last_iteration_time", "screenshot"]
+__all__ = ["ScreenshotError", "ScreenshotInputError", "last_iteration_time", "screenshot"]
 
 
 class ScreenshotError(RuntimeError):
     """The viewer is missing or could not render; the message says why."""
+
+
+class ScreenshotInputError(ScreenshotError):
+    """A bad ``--size`` or a recording that is not there (a user's error: exit 2)."""
 
 
 def last_iteration_time(rrd: Path) -> float | None:
@@ -38,9 +42,9 @@ def screenshot(rrd: Path, png: Path, size: str = "1400x900", at_s: float | None 
                settle_s: float = 4.0) -> Path:  # fmt: skip
     """Render ``rrd`` to ``png`` at ``size`` (WIDTHxHEIGHT); returns the PNG's path."""
     if not re.fullmatch(r"\d{2,5}x\d{2,5}", size):
-        raise ScreenshotError(f"--size {size}: expected WIDTHxHEIGHT, e.g. 1400x900")
+        raise ScreenshotInputError(f"--size {size}: expected WIDTHxHEIGHT, e.g. 1400x900")
     if not rrd.is_file():
-        raise ScreenshotError(f"{rrd}: no such recording")
+        raise ScreenshotInputError(f"{rrd}: no such recording")
     exe = viewer_executable()
     if exe is None:
         raise ScreenshotError("the rerun viewer is not installed (pip install rerun-sdk)")

@@ -251,3 +251,11 @@ def test_a_killed_ground_station_leaves_a_readable_recording(tmp_path):
 def logger_pids(out: Path) -> list[int]:
     """PIDs of live Rerun logger children writing under ``out``."""
     return pids_with_args("gcs.rerun_process", str(out))
+
+
+def test_screenshot_refuses_a_missing_recording_and_a_bad_size(tmp_path):
+    missing = str(tmp_path / "none.rrd")
+    for args, needle in (([missing], "no such recording"), ([missing, "--size", "big"], "WIDTHx")):
+        result = plumefleet("screenshot", *args, "--to", str(tmp_path / "s.png"))
+        assert result.returncode == 2 and needle in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
