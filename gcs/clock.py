@@ -24,6 +24,10 @@ class MissionClock:
         """Wall seconds since start."""
         return time.monotonic() - self._wall0
 
-    async def sleep(self, sim_seconds: float) -> None:
-        """Sleep for ``sim_seconds`` of sim time."""
-        await asyncio.sleep(max(0.0, sim_seconds) / self.speedup)
+    async def sleep(self, sim_seconds: float) -> float:
+        """Sleep for ``sim_seconds`` of sim time; returns how many wall seconds later than
+        asked the loop woke (the event loop's lateness)."""
+        wall_s = max(0.0, sim_seconds) / self.speedup
+        wake = time.monotonic() + wall_s
+        await asyncio.sleep(wall_s)
+        return time.monotonic() - wake

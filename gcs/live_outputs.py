@@ -12,9 +12,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.rerun_output import RerunMode, resolve_mode
+
+if TYPE_CHECKING:
+    from gcs.bus_publisher import BusPublisher
 
 __all__ = ["LiveOutputs", "open_live_outputs"]
 
@@ -25,7 +28,7 @@ class LiveOutputs:
 
     listeners: list[Callable[[str, dict[str, Any]], None]] = field(default_factory=list)
     rrd_path: Path | None = None
-    bus: Any = None  # the BusPublisher, when the bus is on
+    bus: BusPublisher | None = None  # when the bus is on
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:

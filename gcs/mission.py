@@ -135,11 +135,11 @@ class Mission:
         """Fly the whole mission; returns the summary (also written to summary.json)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.samples_writer = SamplesWriter(self.out_dir / "samples.csv")
-        self.emit(
-            "scenario",
-            {"source": self.scenario.source, "scenario": scenario_to_dict(self.scenario)},
-        )
-        streamer = asyncio.create_task(self._stream_states()) if self.listeners else None
+        streamer = None
+        if self.listeners:
+            self.emit("scenario", {"source": self.scenario.source,
+                                   "scenario": scenario_to_dict(self.scenario)})  # fmt: skip
+            streamer = asyncio.create_task(self._stream_states())
         try:
             await self._connect()
             await self._configure()
@@ -314,10 +314,8 @@ class Mission:
         while self.iteration < s.pso.max_iterations:
             while self.clock.now() < next_iteration - 1e-9:
                 self._guard_tick(leader)
-                delay = min(guard_dt, next_iteration - self.clock.now())
-                planned_wall = time.monotonic() + max(0.0, delay) / self.clock.speedup
-                await self.clock.sleep(delay)
-                self.tick_late_s.append(time.monotonic() - planned_wall)
+                late_s = await self.clock.sleep(min(guard_dt, next_iteration - self.clock.now()))
+                self.tick_late_s.append(late_s)
             next_iteration += s.pso.period_s
             self._check_links()
             self.iteration += 1
