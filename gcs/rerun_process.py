@@ -189,6 +189,9 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
         rec.flush(timeout_sec=10.0)
         rec.set_sinks()
         compact_recording(rrd_path)
+        copy = mode.path if mode.kind == "save" else None
+        if copy is not None and copy.resolve() != rrd_path.resolve():
+            compact_recording(copy)  # the copy --rerun save:FILE asked for
 
 
 def main(argv: list[str]) -> int:
@@ -200,8 +203,7 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     spec = json.loads(argv[0])
-    mode = RerunMode(spec["kind"], spec["url"], spec["port"],
-                     Path(spec["path"]) if spec["path"] else None)  # fmt: skip
+    mode = RerunMode(**{**spec, "path": spec["path"] and Path(spec["path"])})
     record_batches(mode, Path(argv[1]), argv[2], read_frames(sys.stdin.buffer))
     return 0
 
