@@ -65,15 +65,21 @@ def gcs_heartbeat():
 
 
 def parse_endpoint(url: str, kinds: tuple[str, ...]) -> tuple[str, str, int]:
-    """``KIND:HOST:PORT`` (pymavlink's URL syntax) to (kind, host, port).
+    """``KIND:HOST:PORT`` (pymavlink's URL syntax) to (kind, host, port); for
+    ``serial:DEVICE:BAUD`` to ("serial", device, baud).
 
     Raises ValueError naming the URL and what is wrong; ``kinds`` are the ones accepted."""
     kind, _, rest = url.partition(":")
     host, _, port_text = rest.rpartition(":")
     if kind not in kinds or not host or not port_text.isdigit():
-        expected = " or ".join(f"{k}:HOST:PORT" for k in kinds)
+        expected = " or ".join(
+            "serial:DEVICE:BAUD" if k == "serial" else f"{k}:HOST:PORT" for k in kinds
+        )
         raise ValueError(f"bad MAVLink URL {url!r}: expected {expected}")
-    port = int(port_text)
-    if not 0 < port < 65536:
+    number = int(port_text)
+    if kind == "serial":
+        if not 50 <= number <= 12_000_000:
+            raise ValueError(f"bad MAVLink URL {url!r}: baud rate out of range")
+    elif not 0 < number < 65536:
         raise ValueError(f"bad MAVLink URL {url!r}: port out of range")
-    return kind, host, port
+    return kind, host, number

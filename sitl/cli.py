@@ -19,7 +19,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--mavlink",
         metavar="URL",
-        help="udpin:127.0.0.1:PORT (default, PORT = 14540 + sysid) or udpout:HOST:PORT",
+        help="udpin:127.0.0.1:PORT (default, PORT = 14540 + sysid), udpout:HOST:PORT, "
+        "tcpin:HOST:PORT (a TCP server, as ArduCopter SITL's 5760) or serial:DEVICE:BAUD",
     )
     p.add_argument("--scenario", default="paper", metavar="FILE|paper")
     p.add_argument(
@@ -45,6 +46,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and gusts")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes)")
+    p.add_argument(
+        "--stock-arducopter",
+        action="store_true",
+        help="behave like stock ArduCopter SITL: no PLUME gas sensor (NAMED_VALUE_FLOAT is "
+        "'No ap_message for mavlink id (251)'), 'Arm: Need Position Estimate' for the first "
+        "25 sim s, no streams until asked, EKF origin at the spawn point",
+    )
     p.set_defaults(func=run)
 
 
@@ -52,7 +60,7 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sitl``."""
     p = sub.add_parser(
         "sitl",
-        help="one simulated vehicle speaking MAVLink 2 over UDP",
+        help="one simulated vehicle speaking MAVLink 2 over UDP, TCP or serial",
         description="One simulated quadrotor that flies like an ArduCopter in "
         "GUIDED mode over MAVLink 2.",
     )
@@ -62,7 +70,8 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from protocol.mavlink import load_signing_key
     from protocol.scenario import ScenarioError, load_scenario
-    from sitl.link import LinkError, UdpLink
+    from sitl.link import LinkError, open_link
+    from sitl.profile import DEFAULT, STOCK_ARDUCOPTER
     from sitl.vehicle import Vehicle
 
     logging.basicConfig(
@@ -72,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
         key = load_signing_key(args.signing_key) if args.signing_key else None
-        link = UdpLink(url, args.sysid, key)
+        link = open_link(url, args.sysid, key)
     except (ScenarioError, LinkError, ValueError) as exc:
         return fail("sitl", exc)
     spawn = args.spawn or (0.0, 0.0, 0.0)
@@ -80,7 +89,10 @@ def run(args: argparse.Namespace) -> int:
         link.close()
         return fail("sitl", "--spawn must not be below the ground (D <= 0)")
     params = args.params or Path(f"plumefleet-sitl-{args.sysid}.json")
-    vehicle = Vehicle(args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key)
+    profile = STOCK_ARDUCOPTER if args.stock_arducopter else DEFAULT
+    vehicle = Vehicle(
+        args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key, profile
+    )
     vehicle.run()
     return 0
 

@@ -11,8 +11,10 @@ from typing import TYPE_CHECKING
 
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import mavlink as mav
-from sitl.autopilot import ParamError, Refusal
+from sitl.autopilot import NotReady, ParamError, Refusal
 from sitl.control import Setpoint
+from sitl.guided_commands import condition_yaw, reposition
+from sitl.mission_protocol import MISSION_HANDLERS, MISSION_TARGETED
 
 if TYPE_CHECKING:
     from sitl.vehicle import Vehicle
@@ -28,6 +30,8 @@ def _command(v: Vehicle, msg) -> None:
     cmd = msg.command
     params = [msg.param1, msg.param2, msg.param3, msg.param4]
     if msg.get_type() == "COMMAND_INT":
+        # x, y stay raw integers here: degrees * 1e7 only for location commands, whose
+        # handlers (sitl.guided_commands) read them with their frame
         params += [msg.x, msg.y, msg.z]
     else:
         params += [msg.param5, msg.param6, msg.param7]
@@ -56,19 +60,28 @@ def _command(v: Vehicle, msg) -> None:
         elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             reason = v.telemetry.set_interval(int(params[0]), params[1])
             if reason:
-                raise Refusal(f"Message interval refused: {reason}")
+                raise Refusal(reason)
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
-            reply = v.telemetry.build(int(params[0]))
-            if reply is None:
-                raise Refusal(f"Request refused: no message {int(params[0])}")
-            replies.append(reply)
+            msg_id = int(params[0])
+            if msg_id != mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION and not v.telemetry.knows(msg_id):
+                raise Refusal(f"Request refused: no message {msg_id}")
+            reply = v.telemetry.build(msg_id)  # None: not available yet (ArduPilot: ACCEPTED)
+            replies += [reply] if reply is not None else []
+        elif cmd == mav.MAV_CMD_DO_REPOSITION:
+            result = reposition(v, msg)
+        elif cmd == mav.MAV_CMD_CONDITION_YAW:
+            result = condition_yaw(v, msg)
         elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             replies.append(v.telemetry.autopilot_version())
+        elif cmd == mav.MAV_CMD_MISSION_START:
+            v.missions.mission_start(params[0], params[1])
+        elif cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+            v.missions.set_current_command(params[0], params[1])
         else:
             result = mav.MAV_RESULT_UNSUPPORTED
     except Refusal as refusal:
-        # ArduCopter answers FAILED; a pre-arm wait is worth retrying, so say so.
-        retry = str(refusal).startswith("PreArm")
+        # ArduCopter answers FAILED; our default vehicle says a pre-arm wait is worth a retry.
+        retry = isinstance(refusal, NotReady) and v.profile.not_ready_retry
         result = mav.MAV_RESULT_TEMPORARILY_REJECTED if retry else mav.MAV_RESULT_FAILED
         v.announce(4, str(refusal))
     except (ValueError, OverflowError):
@@ -156,9 +169,10 @@ def _local_position(v: Vehicle, msg, pos: list[float]) -> list[float]:
 
 
 def _param_value(v: Vehicle, name: str):
+    """PARAM_VALUE as ArduPilot sends it: the parameter's own type, its value cast to float."""
     names = v.params.names()
     return mav.MAVLink_param_value_message(
-        name.encode(), v.params[name], mav.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
+        name.encode(), v.params[name], v.params.wire_type(name), len(names), names.index(name)
     )
 
 
@@ -190,6 +204,8 @@ def _param_id(msg) -> str:
 
 
 def _param_set(v: Vehicle, msg) -> None:
+    """Set a parameter; the client's param_type is not checked (ArduPilot stores the value in
+    the parameter's own type), the value is (see ParamStore.check)."""
     name = _param_id(msg)
     try:
         v.params.set(name, msg.param_value)
@@ -256,6 +272,7 @@ HANDLERS = {
     "TIMESYNC": _timesync,
     "REQUEST_DATA_STREAM": _request_data_stream,
     "FILE_TRANSFER_PROTOCOL": _file_transfer,
+    **MISSION_HANDLERS,
 }
 # Messages addressed to a system: only ours (or broadcast 0) are acted on.
 _TARGETED = {
@@ -268,6 +285,7 @@ _TARGETED = {
     "PARAM_REQUEST_READ",
     "PARAM_SET",
     "REQUEST_DATA_STREAM",
+    *MISSION_TARGETED,
 }
 
 

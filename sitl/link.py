@@ -1,26 +1,75 @@
-"""The vehicle's UDP link: ``udpin`` (answer whoever talks) or ``udpout`` (send to a GCS).
+"""The vehicle's MAVLink link: UDP, a TCP server, or a serial port; all non-blocking.
 
-Non-blocking; the physics loop never waits on it. Peers are remembered by address, each
-with its own MAVLink decoder so one peer's garbage never corrupts another's stream.
+URLs (pymavlink's syntax, as ArduCopter SITL and MAVProxy users type them):
+
+- ``udpin:HOST:PORT``: bind there; reply to every peer heard in the last 30 s.
+- ``udpout:HOST:PORT``: bind 127.0.0.1 (or any address for a remote HOST) on a free port;
+  send to HOST:PORT.
+- ``tcpin:HOST:PORT``: a TCP server, as ArduCopter SITL's port 5760: accepts any number of
+  clients, talks MAVLink to each, survives a client leaving and a new one connecting.
+- ``serial:DEVICE:BAUD``: a serial port (pyserial), as a flight controller on USB or behind
+  a SiK telemetry radio.
+
+Every link has the same small interface (:class:`Link`): ``filenos()`` for the physics
+loop's ``select``, ``receive()`` returning ``(bytes, peer, decoder)`` for everything waiting,
+``send(bytes)`` to every peer, and ``close()``. Each peer has its own MAVLink decoder, so a
+frame split across reads decodes and one peer's garbage never corrupts another's stream.
+Nothing here ever blocks: a stream peer whose output buffer is full loses whole frames
+(counted in ``send_drops``), as a telemetry radio does.
 """
 
 from __future__ import annotations
 
+import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
 
-__all__ = ["LinkError", "UdpLink"]
+__all__ = ["Link", "LinkError", "SerialLink", "TcpServerLink", "UdpLink", "open_link"]
 
 PEER_TIMEOUT_S = 30.0  # wall seconds without a datagram before a udpin peer is forgotten
 MAX_PEERS = 16
 MAX_DATAGRAMS_PER_POLL = 512
+MAX_PENDING_BYTES = 16384  # per stream peer: more waiting than this and new frames are dropped
+READ_CHUNK = 65536
+PORT_RETRY_S = 0.5  # a serial port that failed a read is left out of select this long
+
+Received = list[tuple[bytes, object, object]]
 
 
 class LinkError(ValueError):
-    """A bad link URL or a socket that cannot be opened."""
+    """A bad link URL or a port that cannot be opened."""
+
+
+class Link(Protocol):
+    """What the vehicle's loop needs from a link (see the module docstring)."""
+
+    kind: str
+
+    def filenos(self) -> list[int]: ...
+
+    def receive(self) -> Received: ...
+
+    def send(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def open_link(url: str, system_id: int, signing_key: bytes | None = None) -> Link:
+    """The link a ``--mavlink`` URL names; raises :class:`LinkError` with the reason."""
+    try:
+        kind, where, number = parse_endpoint(url, ("udpin", "udpout", "tcpin", "serial"))
+    except ValueError as exc:
+        raise LinkError(str(exc)) from None
+    if kind == "serial":
+        return SerialLink(url, where, number, system_id, signing_key)
+    if kind == "tcpin":
+        return TcpServerLink(url, where, number, system_id, signing_key)
+    return UdpLink(url, system_id, signing_key)
 
 
 @dataclass
@@ -34,8 +83,7 @@ class UdpLink:
 
     Parameters
     ----------
-    url : ``udpin:HOST:PORT`` (bind there; reply to every peer heard in the last 30 s) or
-        ``udpout:HOST:PORT`` (bind 127.0.0.1 on a free port; send to HOST:PORT).
+    url : ``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` (see the module docstring).
     system_id : our system id (decoders are created for it).
     signing_key : MAVLink 2 signing secret, or None.
     """
@@ -67,10 +115,10 @@ class UdpLink:
     def _new_decoder(self):
         return new_codec(self.system_id, 1, self.signing_key)
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
+    def filenos(self) -> list[int]:
+        return [self.sock.fileno()]
 
-    def receive(self) -> list[tuple[object, tuple[str, int], object]]:
+    def receive(self) -> Received:
         """Every datagram waiting, as (bytes, peer address, that peer's decoder)."""
         out = []
         now = time.monotonic()
@@ -107,3 +155,186 @@ class UdpLink:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class _StreamPeer:
+    """One byte stream (a TCP client or a serial port): its decoder and its output buffer.
+
+    ``write`` is a non-blocking ``os.write``-like call returning how many bytes it took."""
+
+    def __init__(self, codec: object, write: Callable[[bytes], int]) -> None:
+        self.codec = codec
+        self._write = write
+        self.pending = bytearray()
+        self.drops = 0
+
+    def send(self, frame: bytes) -> None:
+        """Queue one whole frame (dropped if the buffer is full) and write what fits."""
+        if len(self.pending) + len(frame) > MAX_PENDING_BYTES:
+            self.drops += 1
+        else:
+            self.pending += frame
+        self.flush()
+
+    def flush(self) -> None:
+        """Write as much of the buffer as the stream takes now; OSError if it broke."""
+        while self.pending:
+            try:
+                n = self._write(bytes(self.pending))
+            except (BlockingIOError, InterruptedError):
+                return
+            if n <= 0:
+                return
+            del self.pending[:n]
+
+
+class TcpServerLink:
+    """A listening TCP socket and its connected clients (``tcpin:HOST:PORT``).
+
+    Parameters
+    ----------
+    url : the URL, for messages.
+    host, port : where to listen (127.0.0.1 unless told otherwise).
+    system_id, signing_key : as for :class:`UdpLink`.
+    """
+
+    kind = "tcpin"
+
+    def __init__(
+        self, url: str, host: str, port: int, system_id: int, signing_key: bytes | None = None
+    ) -> None:
+        self.system_id = system_id
+        self.signing_key = signing_key
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.setblocking(False)
+        try:
+            self.listener.bind((host, port))
+            self.listener.listen(MAX_PEERS)
+        except OSError as exc:
+            self.listener.close()
+            raise LinkError(f"cannot listen on {url}: {exc.strerror}") from None
+        self.clients: dict[socket.socket, _StreamPeer] = {}
+        self.connections = 0  # clients accepted so far
+        self.send_drops = 0
+
+    def filenos(self) -> list[int]:
+        return [self.listener.fileno(), *(c.fileno() for c in self.clients)]
+
+    def _accept(self) -> None:
+        while len(self.clients) < MAX_PEERS:
+            try:
+                sock, _ = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            codec = new_codec(self.system_id, 1, self.signing_key)
+            self.clients[sock] = _StreamPeer(codec, sock.send)
+            self.connections += 1
+
+    def _drop(self, sock: socket.socket) -> None:
+        peer = self.clients.pop(sock)
+        self.send_drops += peer.drops
+        sock.close()
+
+    def receive(self) -> Received:
+        """New clients are accepted; what each client sent, with its own decoder."""
+        self._accept()
+        out: Received = []
+        for sock in list(self.clients):
+            peer = self.clients[sock]
+            try:
+                data = sock.recv(READ_CHUNK)
+                peer.flush()
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                self._drop(sock)
+                continue
+            if not data:  # the client closed its end
+                self._drop(sock)
+                continue
+            out.append((data, sock.getpeername(), peer.codec))
+        return out
+
+    def send(self, data: bytes) -> None:
+        """One frame to every connected client; a client whose socket broke is dropped."""
+        for sock in list(self.clients):
+            try:
+                self.clients[sock].send(data)
+            except OSError:
+                self._drop(sock)
+
+    def close(self) -> None:
+        for sock in list(self.clients):
+            self._drop(sock)
+        self.listener.close()
+
+
+class SerialLink:
+    """A serial port (``serial:DEVICE:BAUD``), opened non-blocking with pyserial, 8N1.
+
+    Parameters
+    ----------
+    url : the URL, for messages.
+    device : e.g. /dev/ttyUSB0, /dev/ttyACM0 or a pseudo-terminal /dev/pts/N.
+    baud : bits per second.
+    system_id, signing_key : as for :class:`UdpLink`.
+    """
+
+    kind = "serial"
+
+    def __init__(
+        self, url: str, device: str, baud: int, system_id: int, signing_key: bytes | None = None
+    ) -> None:
+        import serial  # pyserial
+
+        try:
+            self.port = serial.Serial(device, baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise LinkError(f"cannot open {url}: {exc}") from None
+        self.device = device
+        self.baud = baud
+        self._fd = self.port.fileno()
+        os.set_blocking(self._fd, False)
+        self.peer = _StreamPeer(new_codec(system_id, 1, signing_key), self._write)
+        self.read_errors = 0
+        self._retry_at = 0.0  # after a failed read: not selected on until then
+
+    def _write(self, data: bytes) -> int:
+        return os.write(self._fd, data)
+
+    @property
+    def send_drops(self) -> int:
+        return self.peer.drops
+
+    def filenos(self) -> list[int]:
+        """The port, unless a read just failed (select would report it ready at once)."""
+        return [self._fd] if time.monotonic() >= self._retry_at else []
+
+    def receive(self) -> Received:
+        """What the port has, with the port's one decoder (many sysids may share it)."""
+        try:
+            data = os.read(self._fd, READ_CHUNK)
+            self.peer.flush()
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:  # EIO: a USB adapter unplugged, a pseudo-terminal's other end closed
+            self.read_errors += 1
+            self._retry_at = time.monotonic() + PORT_RETRY_S
+            return []
+        return [(data, (self.device, self.baud), self.peer.codec)] if data else []
+
+    def send(self, data: bytes) -> None:
+        """One frame to the port; frames that do not fit the buffer are dropped."""
+        try:
+            self.peer.send(data)
+        except OSError:  # the device went away or its other end is closed
+            self.peer.pending.clear()
+            self.peer.drops += 1
+
+    def close(self) -> None:
+        self.port.close()

@@ -28,11 +28,16 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "NAMED_VALUE_FLOAT": 5.0,
     "GPS_GLOBAL_ORIGIN": 0.0,
     "HOME_POSITION": 0.2,
+    "MISSION_CURRENT": 1.0,
 }
 
 # REQUEST_DATA_STREAM groups as ArduPilot maps them to messages.
 STREAM_GROUPS: dict[int, tuple[str, ...]] = {
-    mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "POSITION_TARGET_LOCAL_NED"),
+    mav.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        "SYS_STATUS",
+        "POSITION_TARGET_LOCAL_NED",
+        "MISSION_CURRENT",
+    ),
     mav.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mav.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
     mav.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
@@ -55,46 +60,73 @@ class _Stream:
 
 
 class Telemetry:
-    """Message schedule in sim time and the builders (``vehicle`` is a :class:`Vehicle`)."""
+    """Message schedule in sim time and the builders (``vehicle`` is a :class:`Vehicle`).
+
+    ``vehicle.profile`` decides which streams exist (no NAMED_VALUE_FLOAT without a gas sensor)
+    and whether they run from boot (else only HEARTBEAT until asked, as ArduCopter's SRx_* = 0).
+    HOME_POSITION, GPS_GLOBAL_ORIGIN and LOCAL_POSITION_NED are built only once the autopilot
+    has home / its position estimate, as ArduPilot's senders return early before that; each
+    time home is set, HOME_POSITION (and the first time GPS_GLOBAL_ORIGIN) goes out unasked.
+    """
 
     def __init__(self, vehicle: object) -> None:
         self.vehicle = vehicle
-        self.streams = {
-            name: _Stream(1.0 / hz if hz > 0 else 0.0) for name, hz in DEFAULT_RATES_HZ.items()
+        profile = vehicle.profile
+        names = [n for n in DEFAULT_RATES_HZ if profile.gas_sensor or n != "NAMED_VALUE_FLOAT"]
+        self.default_hz = {
+            n: DEFAULT_RATES_HZ[n] if profile.streams_at_boot or n == "HEARTBEAT" else 0.0
+            for n in names
         }
+        self.streams = {n: _Stream(1.0 / hz if hz else 0.0) for n, hz in self.default_hz.items()}
         self.builders: dict[str, Callable[[], object | None]] = {
-            name: getattr(self, f"_build_{name.lower()}") for name in DEFAULT_RATES_HZ
+            name: getattr(self, f"_build_{name.lower()}") for name in names
         }
         self.wall_epoch_us = int(time.time() * 1e6)
+        self._home_announced = 0  # autopilot.home_updates already sent as HOME_POSITION
+
+    def knows(self, msg_id: int) -> bool:
+        """Whether this vehicle has the message at all (ArduPilot: has an ap_message for it)."""
+        return NAMES_BY_ID.get(msg_id) in self.streams
 
     def set_interval(self, msg_id: int, interval_us: float) -> str | None:
-        """SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else microseconds.
+        """SET_MESSAGE_INTERVAL semantics as ArduPilot's: -1 off, 0 default, else microseconds
+        (below 1 ms counts as 1 ms, above 60 s as 60 s).
 
-        Returns None on success or the reason it was refused."""
-        name = NAMES_BY_ID.get(int(msg_id))
-        if name is None or name == "HEARTBEAT":
-            return f"message id {int(msg_id)} has no settable stream"
+        Returns None on success or the reason it was refused (ArduPilot's text for a message
+        it has no stream for)."""
+        if not self.knows(msg_id):
+            return f"No ap_message for mavlink id ({msg_id})"
+        name = NAMES_BY_ID[msg_id]
+        if not math.isfinite(interval_us):
+            return f"Message interval refused: {interval_us} is not a number"
         if interval_us == -1:
             self.streams[name].interval_s = 0.0
         elif interval_us == 0:
-            hz = DEFAULT_RATES_HZ[name]
+            hz = self.default_hz[name]
             self.streams[name].interval_s = 1.0 / hz if hz else 0.0
-        elif interval_us < 1000 or not math.isfinite(interval_us):
-            return "interval below 1 ms"
         else:
-            self.streams[name].interval_s = interval_us * 1e-6
+            self.streams[name].interval_s = min(max(interval_us, 1000.0), 60e6) * 1e-6
         self.streams[name].next_s = self.vehicle.autopilot.time_s
         return None
 
     def set_group_rate(self, group: int, rate_hz: float, start: bool) -> None:
         """REQUEST_DATA_STREAM: a whole ArduPilot stream group at once."""
         for name in STREAM_GROUPS.get(group, ()):
+            if name not in self.streams:
+                continue
             self.streams[name].interval_s = 1.0 / rate_hz if start and rate_hz > 0 else 0.0
             self.streams[name].next_s = self.vehicle.autopilot.time_s
 
     def due(self, now_s: float) -> list[object]:
-        """Messages due at sim time ``now_s`` (each stream keeps its own phase)."""
+        """Messages due at sim time ``now_s`` (each stream keeps its own phase), and
+        HOME_POSITION (GPS_GLOBAL_ORIGIN too the first time) whenever home has just been set."""
         out = []
+        updates = self.vehicle.autopilot.home_updates
+        if updates != self._home_announced:
+            if self._home_announced == 0:
+                out.append(self._build_gps_global_origin())
+            out.append(self._build_home_position())
+            self._home_announced = updates
         for name, stream in self.streams.items():
             if stream.interval_s and now_s >= stream.next_s:
                 stream.next_s += stream.interval_s
@@ -106,11 +138,11 @@ class Telemetry:
         return out
 
     def build(self, msg_id: int) -> object | None:
-        """One message now (REQUEST_MESSAGE), or None if we have no such message."""
+        """One message now (REQUEST_MESSAGE), or None when there is nothing to send yet (e.g.
+        HOME_POSITION before home is set) or no such message (see :meth:`knows`)."""
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self.autopilot_version()
-        name = NAMES_BY_ID.get(int(msg_id))
-        return self.builders[name]() if name else None
+        return self.builders[NAMES_BY_ID[msg_id]]() if self.knows(msg_id) else None
 
     # -- builders ---------------------------------------------------------------------------
     @property
@@ -140,6 +172,8 @@ class Telemetry:
         return mav.MAVLink_attitude_message(self._ms, s[6], s[7], s[8], s[9], s[10], s[11])
 
     def _build_local_position_ned(self):
+        if not self.vehicle.autopilot.position_ready:
+            return None
         s = self.vehicle.autopilot.sim.plant.state
         return mav.MAVLink_local_position_ned_message(self._ms, *s[:6])
 
@@ -155,6 +189,8 @@ class Telemetry:
         )  # fmt: skip
 
     def _build_gps_global_origin(self):
+        if not self.vehicle.autopilot.position_ready:
+            return None
         lat, lon, alt = self.vehicle.origin
         return mav.MAVLink_gps_global_origin_message(
             int(lat * 1e7), int(lon * 1e7), int(alt * 1000), self.wall_epoch_us
@@ -162,6 +198,8 @@ class Telemetry:
 
     def _build_home_position(self):
         ap = self.vehicle.autopilot
+        if not ap.home_set:
+            return None
         lat, lon, alt = geodetic_from_ned(self.vehicle.origin, *ap.home_ned)
         return mav.MAVLink_home_position_message(
             int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *ap.home_ned,
@@ -170,13 +208,10 @@ class Telemetry:
 
     def _build_sys_status(self):
         ap = self.vehicle.autopilot
-        sensors = (
-            mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_BATTERY
-        )  # fmt: skip
+        present, enabled, health = sys_status_sensors(ap)
         link = self.vehicle.link_stats
         return mav.MAVLink_sys_status_message(
-            sensors, sensors, sensors, 200, int(ap.battery_voltage * 1000),
+            present, enabled, health, 200, int(ap.battery_voltage * 1000),
             int(ap.battery_current_a * 100), int(ap.battery_remaining_pct),
             min(link["drop_rate_centipct"], 10000), min(link["errors"], 65535), 0, 0, 0, 0,
         )  # fmt: skip
@@ -246,8 +281,12 @@ class Telemetry:
         )  # fmt: skip
 
     def _build_named_value_float(self):
+        """The gas sensor (only on a vehicle whose profile has one)."""
         value = self.vehicle.read_gas()
         return mav.MAVLink_named_value_float_message(self._ms, b"PLUME", value)
+
+    def _build_mission_current(self):
+        return self.vehicle.missions.mission_current()
 
     def autopilot_version(self):
         caps = (
@@ -256,8 +295,63 @@ class Telemetry:
             | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
             | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
         )
         return mav.MAVLink_autopilot_version_message(
             caps, 0x04060000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             self.vehicle.system_id, [0] * 18,
         )  # fmt: skip
+
+
+_ALWAYS_OK = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)  # fmt: skip
+_POSITION_CONTROL = (
+    mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+)
+_POSITION_MODES = (
+    CopterMode.GUIDED, CopterMode.AUTO, CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND,
+    CopterMode.BRAKE,
+)  # fmt: skip
+
+
+def sys_status_sensors(ap) -> tuple[int, int, int]:
+    """SYS_STATUS (present, enabled, health) bits as ArduCopter fills them (GCS::
+    update_sensor_status_flags, GCS_Copter::update_vehicle_sensor_status_flags).
+
+    IMU, compass, baro, AHRS, the attitude loops and the motor outputs are always present,
+    enabled and healthy; GPS is present and enabled, healthy once the position estimate is
+    ready; the position controllers are enabled and healthy while armed in a position mode;
+    the battery is healthy until its failsafe; the geofence is present when FENCE_ENABLE and
+    healthy while not breached; PREARM_CHECK is present and enabled, and healthy while armed
+    or exactly when ``ap.arming_failure()`` is None (so a client that waits for it and arms at
+    once is accepted; MAVSDK's is_armable reads this bit).
+    """
+    present = enabled = health = _ALWAYS_OK
+    gps = mav.MAV_SYS_STATUS_SENSOR_GPS
+    present, enabled = present | gps, enabled | gps
+    if ap.position_ready:
+        health |= gps
+    present |= _POSITION_CONTROL
+    if ap.armed and ap.mode.number in _POSITION_MODES:
+        enabled |= _POSITION_CONTROL
+        health |= _POSITION_CONTROL
+    battery = mav.MAV_SYS_STATUS_SENSOR_BATTERY
+    present, enabled = present | battery, enabled | battery
+    if "battery" not in ap.failsafe:
+        health |= battery
+    fence = mav.MAV_SYS_STATUS_GEOFENCE
+    if ap.params["FENCE_ENABLE"]:
+        present, enabled = present | fence, enabled | fence
+        if "fence" not in ap.failsafe:
+            health |= fence
+    prearm = mav.MAV_SYS_STATUS_PREARM_CHECK
+    present, enabled = present | prearm, enabled | prearm
+    if ap.armed or ap.arming_failure() is None:
+        health |= prearm
+    return present, enabled, health

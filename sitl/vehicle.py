@@ -16,13 +16,16 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from protocol.frames import geodetic_from_ned
 from protocol.mavlink import mavlink as mav
 from protocol.mavlink import new_codec
 from protocol.scenario import Scenario
 from sitl.autopilot import Autopilot, ParamStore
 from sitl.commands import handle_message
 from sitl.environment import GasSensor, GustDisturbance, plume_from_section
-from sitl.link import UdpLink
+from sitl.link import Link
+from sitl.mission_protocol import MissionProtocol
+from sitl.profile import DEFAULT, Profile
 from sitl.simulation import Simulation
 from sitl.telemetry import Telemetry
 
@@ -41,30 +44,37 @@ class Vehicle:
     Parameters
     ----------
     system_id : MAVLink system id (1-254).
-    link : the UDP link.
+    link : the MAVLink link (UDP, TCP server or serial; see sitl.link).
     scenario : plume, origin, sensor noise.
     spawn_ned : where the vehicle boots (on the ground when d = 0).
     params_path : parameter file (None: not persisted).
     speedup : sim seconds per wall second.
     seed : seeds the sensor noise and gusts.
     signing_key : MAVLink 2 signing secret or None.
+    profile : what the vehicle imitates (sitl.profile: our default, or stock ArduCopter, whose
+        EKF origin is where it boots, so its local frame starts at the spawn point).
     """
 
     def __init__(
         self,
         system_id: int,
-        link: UdpLink,
+        link: Link,
         scenario: Scenario,
         spawn_ned: tuple[float, float, float],
         params_path: Path | None,
         speedup: float = 1.0,
         seed: int = 0,
         signing_key: bytes | None = None,
+        profile: Profile = DEFAULT,
     ) -> None:
         self.system_id = system_id
         self.link = link
         self.speedup = speedup
+        self.profile = profile
         self.origin = (scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
+        if profile.own_origin:  # the origin moves to the spawn point, the vehicle to 0, 0
+            self.origin = geodetic_from_ned(self.origin, spawn_ned[0], spawn_ned[1], 0.0)
+            spawn_ned = (0.0, 0.0, spawn_ned[2])
         self.codec = new_codec(system_id, 1, signing_key)
         self.counters: Counter[str] = Counter()
         self.params = ParamStore(
@@ -79,10 +89,13 @@ class Vehicle:
         self.plume = plume_from_section(scenario.plume)
         self.seed = seed
         self._gust_settings: tuple[float, float] | None = None
+        self._plume_hz: float | None = None
         sim = Simulation(initial_state=(*spawn_ned, *(0.0,) * 9))
-        self.autopilot = Autopilot(sim, self.params, self.announce)
+        self.autopilot = Autopilot(sim, self.params, self.announce, profile.position_ready_s)
         self.sensor = GasSensor(self.plume, seed=seed)
         self.telemetry = Telemetry(self)
+        mission_path = params_path.with_suffix(".mission.json") if params_path else None
+        self.missions = MissionProtocol(self, mission_path)
         self.on_params_changed()
         self._stop = False
         for problem in self.params.load_problems:
@@ -112,7 +125,11 @@ class Vehicle:
                 GustDisturbance(axis, sigma, tau, seed=self.seed * 10 + i)
                 for i, axis in enumerate(("fn", "fe"))
             ] if sigma > 0.0 else []  # fmt: skip
-        self.telemetry.streams["NAMED_VALUE_FLOAT"].interval_s = 1.0 / p["SIM_PLUME_HZ"]
+        if self.profile.gas_sensor and p["SIM_PLUME_HZ"] != self._plume_hz:
+            # only a change of SIM_PLUME_HZ sets the gas stream's rate: another PARAM_SET must
+            # not undo a GCS's SET_MESSAGE_INTERVAL for it
+            self._plume_hz = p["SIM_PLUME_HZ"]
+            self.telemetry.streams["NAMED_VALUE_FLOAT"].interval_s = 1.0 / self._plume_hz
 
     def read_gas(self) -> float:
         """The gas sensor's reading at the vehicle's true position."""
@@ -187,10 +204,11 @@ class Vehicle:
                         4, f"SITL: cannot keep up with speedup {self.speedup:g}, sim time slowed"
                     )
             self.receive()
+            self.missions.update()
             self.send_due_telemetry()
             if steps < STEPS_PER_SERVICE:
                 wait = max(0.0, (ap.time_s + dt - target) / self.speedup)
-                select.select([self.link.sock], [], [], min(wait, 0.05))
+                select.select(self.link.filenos(), [], [], min(wait, 0.05))
         log.info(
             "sysid %d: stopping at sim t=%.2f s; counters %s",
             self.system_id,

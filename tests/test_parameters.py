@@ -33,8 +33,9 @@ def test_checks_refuse_with_a_reason():
     store = ParamStore(None)
     with pytest.raises(ParamError, match="outside"):
         store.set("FENCE_RADIUS", 1.0)
-    with pytest.raises(ParamError, match="whole number"):
-        store.set("FENCE_ENABLE", 0.5)
+    # an integer parameter stores a fraction as ArduPilot's AP_Param::set_float does
+    assert store.set("FENCE_ENABLE", 0.5) == 0.0
+    assert store.set("ANGLE_MAX", 2999.995) == 3000.0
     with pytest.raises(ParamError, match="not finite"):
         store.set("PSC_KP", float("nan"))
     with pytest.raises(ParamError, match="unknown"):

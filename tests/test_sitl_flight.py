@@ -82,7 +82,7 @@ def test_refusals_are_truthful_and_explained(tmp_path):
         assert gcs.set_mode(LAND).result == mav.MAV_RESULT_ACCEPTED
         ack = gcs.arm()
         assert ack.result == mav.MAV_RESULT_FAILED
-        assert gcs.statustext("does not allow arming") is not None
+        assert gcs.statustext("Arm: Mode not armable") is not None
         # an unknown command
         ack = gcs.command(mav.MAV_CMD_DO_DIGICAM_CONTROL, 1)
         assert ack.result == mav.MAV_RESULT_UNSUPPORTED
@@ -126,8 +126,8 @@ def test_parameters_are_checked_and_survive_a_restart(tmp_path):
         answer = gcs.set_param("FS_GCS_TIMEOUT", 1e9)
         assert answer.param_value == pytest.approx(5.0)
         assert gcs.statustext("outside") is not None
-        # not a whole number for an integer parameter
-        assert gcs.set_param("FENCE_ENABLE", 0.5).param_value == pytest.approx(1.0)
+        # a fraction for an integer parameter is stored as ArduPilot casts it (0.5 -> 0)
+        assert gcs.set_param("FENCE_ENABLE", 0.5).param_value == 0.0
         # unknown: refused with a reason
         gcs.conn.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 3.0, mav.MAV_PARAM_TYPE_REAL32)
         assert gcs.statustext("unknown parameter") is not None

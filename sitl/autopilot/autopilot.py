@@ -11,15 +11,15 @@ import math
 from collections.abc import Callable
 
 from protocol.modes import CopterMode
+from sitl.autopilot.auto_mode import Auto
 from sitl.autopilot.modes import MODES, FlightMode, Guided, Land, Rtl
 from sitl.autopilot.parameters import ParamStore
 from sitl.control import Setpoint
 from sitl.simulation import Simulation
 
-__all__ = ["Autopilot", "Refusal"]
+__all__ = ["Autopilot", "NotReady", "Refusal"]
 
 MODE_TICK_S = 0.02  # mode logic at 50 Hz of sim time
-POSITION_READY_S = 3.0  # sim seconds after boot before the position estimate is "ready"
 LAND_DISARM_S = 1.0
 IDLE_DISARM_S = 10.0  # ArduCopter DISARM_DELAY
 MAX_TARGET_DISTANCE_M = 10_000.0
@@ -31,6 +31,10 @@ class Refusal(Exception):
     """A command was refused; ``str()`` is the reason (sent as STATUSTEXT)."""
 
 
+class NotReady(Refusal):
+    """Arming refused only because the position estimate is not ready yet (worth a retry)."""
+
+
 class Autopilot:
     """One vehicle's flight logic around its :class:`~sitl.simulation.Simulation`.
 
@@ -39,18 +43,27 @@ class Autopilot:
     sim : the plant and flight controller.
     params : the parameter store (gains are applied live on every change).
     announce : called with (MAV_SEVERITY, text) for every event worth a STATUSTEXT.
+    position_ready_s : sim time at which the position estimate (EKF origin, then home) becomes
+        ready; arming is refused before it, as ArduCopter refuses it before its EKF has a fix.
     """
 
     def __init__(
-        self, sim: Simulation, params: ParamStore, announce: Callable[[int, str], None]
+        self,
+        sim: Simulation,
+        params: ParamStore,
+        announce: Callable[[int, str], None],
+        position_ready_s: float = 3.0,
     ) -> None:
         self.sim = sim
         self.params = params
         self.announce = announce
         self.armed = False
         self.taking_off = False
+        self.position_ready_s = position_ready_s
         self.home_ned = tuple(sim.plant.state[:3])
-        self.modes = {number: cls() for number, cls in MODES.items()}
+        self.home_set = False  # ArduCopter: home is unset until the position estimate is ready
+        self.home_updates = 0  # counts every time home is (re)set, so telemetry can announce it
+        self.modes = {number: cls() for number, cls in (MODES | {Auto.number: Auto}).items()}
         self.mode: FlightMode = self.modes[CopterMode.STABILIZE]
         self.mah_used = 0.0
         self.last_gcs_heartbeat_s: float | None = None
@@ -79,6 +92,11 @@ class Autopilot:
     @property
     def landed(self) -> bool:
         return self.sim.plant.on_ground
+
+    @property
+    def position_ready(self) -> bool:
+        """The position estimate (and with it the EKF origin) is ready."""
+        return self.time_s >= self.position_ready_s
 
     @property
     def flying(self) -> bool:
@@ -119,23 +137,32 @@ class Autopilot:
         self._applied_descent = None
 
     # -- commands ---------------------------------------------------------------------------
+    def arming_failure(self) -> Refusal | None:
+        """Why arming would be refused now (ArduCopter's "Arm: ..." text), or None.
+
+        The one set of checks behind both :meth:`arm` and SYS_STATUS's PREARM_CHECK bit, so a
+        client that sees the bit healthy and arms at once is accepted."""
+        if not self.mode.allows_arming:
+            return Refusal("Arm: Mode not armable")
+        if not self.landed:
+            return Refusal("Arm: vehicle is not on the ground")
+        if not self.position_ready:
+            return NotReady("Arm: Need Position Estimate")
+        if self.params["BATT_CRT_MAH"] >= self.params["BATT_CAPACITY"] - self.mah_used:
+            return Refusal("Arm: Battery 1 below minimum arming capacity")
+        if self._fence_breach(self.position_ned):
+            return Refusal("Arm: Fence: vehicle outside fence")
+        return None
+
     def arm(self, force: bool = False) -> None:
-        """Arm, or raise :class:`Refusal` with a "PreArm:" or "Arm:" reason."""
+        """Arm, or raise the :class:`Refusal` of :meth:`arming_failure` (unless ``force``)."""
         if self.armed:
             return
-        if not force:
-            if not self.mode.allows_arming:
-                raise Refusal(f"Arm: mode {self.mode.name} does not allow arming")
-            if not self.landed:
-                raise Refusal("Arm: vehicle is not on the ground")
-            if self.time_s < POSITION_READY_S:
-                raise Refusal("PreArm: waiting for position estimate")
-            if self.params["BATT_CRT_MAH"] >= self.params["BATT_CAPACITY"] - self.mah_used:
-                raise Refusal("PreArm: battery below critical level")
-            if self._fence_breach(self.position_ned):
-                raise Refusal("PreArm: vehicle outside the fence")
+        failure = None if force else self.arming_failure()
+        if failure is not None:
+            raise failure
         self.armed = True
-        self.home_ned = self.position_ned
+        self._set_home()  # ArduCopter moves an unlocked home to where it arms
         self._landed_since_s = self.time_s
         self.failsafe.clear()
         self.announce(6, "Arming motors")
@@ -162,9 +189,13 @@ class Autopilot:
             raise Refusal(f"Mode change to {mode.name} refused: not flying")
         if self.flying and mode.number in (CopterMode.STABILIZE, CopterMode.ALT_HOLD):
             raise Refusal(f"Mode change to {mode.name} refused: no RC input")
+        reason = mode.entry_refusal(self)
+        if reason:
+            raise Refusal(f"Mode change to {mode.name} refused: {reason}")
         self._switch(mode)
 
     def _switch(self, mode: FlightMode) -> None:
+        self.mode.exit(self)
         self.mode = mode
         mode.enter(self)
         self._next_tick_s = self.time_s  # run the new mode at once
@@ -236,8 +267,19 @@ class Autopilot:
         else:
             self.sim.step(self._setpoint, self.sim.params.rotor_speed_min_armed)
 
+    def _set_home(self) -> None:
+        self.home_ned = self.position_ned
+        self.home_set = True
+        self.home_updates += 1
+
     def _tick(self) -> None:
         self.mah_used += self.battery_current_a * MODE_TICK_S * 1000.0 / 3600.0
+        if not self.home_set and self.position_ready:
+            for lane in (0, 1):  # ArduCopter SITL's two EKF3 lanes say so
+                self.announce(6, f"EKF3 IMU{lane} origin set")
+            for lane in (0, 1):
+                self.announce(6, f"EKF3 IMU{lane} is using GPS")
+            self._set_home()  # ArduCopter sets home from the first position estimate
         if self.armed:
             self._check_failsafes()
             self._check_landed()
@@ -274,13 +316,13 @@ class Autopilot:
         last = self.last_gcs_heartbeat_s
         if (
             p["FS_GCS_ENABLE"]
-            and isinstance(self.mode, Guided)
+            and self._gcs_failsafe_applies()
             and "gcs" not in self.failsafe
             and last is not None
             and self.time_s - last > timeout
         ):
             self.failsafe.add("gcs")
-            self._failsafe_action("GCS failsafe", rtl=p["FS_GCS_ENABLE"] == 1)
+            self._failsafe_action("GCS failsafe", rtl=p["FS_GCS_ENABLE"] in (1, 2, 3))
         if (
             p["FENCE_ENABLE"]
             and "fence" not in self.failsafe
@@ -293,6 +335,12 @@ class Autopilot:
         ):
             self.failsafe.add("battery")
             self._failsafe_action("Battery critical", rtl=False)
+
+    def _gcs_failsafe_applies(self) -> bool:
+        """GUIDED, and AUTO unless FS_GCS_ENABLE = 2 (ArduCopter: continue the mission)."""
+        if self.mode.number == CopterMode.AUTO:
+            return self.params["FS_GCS_ENABLE"] != 2
+        return isinstance(self.mode, Guided)
 
     def _failsafe_action(self, what: str, rtl: bool) -> None:
         target = CopterMode.RTL if rtl else CopterMode.LAND

@@ -1,6 +1,7 @@
 """Flight modes, one class each, as ArduCopter has them (STYLE.md).
 
-Every mode has the same hooks: ``enter`` when switched to, ``run`` once per autopilot tick
+Every mode has the same hooks: ``enter`` when switched to (``entry_refusal`` first says
+whether it may be), ``exit`` when left, ``run`` once per autopilot tick
 returning the set point to fly (or None for motors at idle), ``landing`` (the mode is in
 its final descent: slow down near the ground, disarm on touchdown), and two properties:
 ``allows_arming`` and ``needs_flying`` (the mode cannot be entered on the ground). The
@@ -43,6 +44,13 @@ class FlightMode:
             return None
         return Setpoint.hold(self.hold_ned, self.hold_yaw)
 
+    def entry_refusal(self, ap: Autopilot) -> str | None:
+        """Why the mode cannot be entered now (None: it can)."""
+        return None
+
+    def exit(self, ap: Autopilot) -> None:
+        """Called when the autopilot switches to another mode."""
+
     @property
     def landing(self) -> bool:
         """In the final descent (LAND, and RTL once home)."""
@@ -77,10 +85,10 @@ class Loiter(FlightMode):
 
 
 class Brake(FlightMode):
-    """Stop as fast as the vehicle can and hold there."""
+    """Stop as fast as the vehicle can and hold there. As in ArduCopter it can be entered on
+    the ground (MAVSDK's hold() asks for it) but does not allow arming."""
 
     number = CopterMode.BRAKE
-    needs_flying = True
 
 
 class Guided(FlightMode):

@@ -1,7 +1,11 @@
 """The vehicle's parameters: definitions, checks and a file that survives restarts.
 
 Names follow ArduCopter where ArduCopter has the setting (units as ArduCopter keeps them:
-centidegrees, cm, cm/s); the thesis' gains (Tables 4.2-4.3) have names of our own.
+centidegrees, cm, cm/s), and so does each one's MAVLink wire type: the type its ``AP_Int8`` /
+``AP_Int16`` / ``AP_Int32`` / ``AP_Float`` declaration gives it (ArduCopter/Parameters.h,
+libraries/AP_Vehicle/AP_MultiCopter.h, AC_WPNav.h, AC_Fence.h, AP_BattMonitor_Params.h; see
+:data:`PARAMETERS`). The thesis' gains (Tables 4.2-4.3) and the simulation's settings have names
+of our own and are REAL32.
 """
 
 from __future__ import annotations
@@ -12,9 +16,13 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.mavlink import mavlink as mav
 from sitl.control import ControllerGains
 
 __all__ = ["PARAMETERS", "ParamError", "ParamSpec", "ParamStore"]
+
+INT8, INT16, INT32 = mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_INT32
+REAL32 = mav.MAV_PARAM_TYPE_REAL32
 
 
 class ParamError(ValueError):
@@ -23,20 +31,38 @@ class ParamError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """One parameter: default, allowed range, whether it is a whole number, what it means."""
+    """One parameter: default, allowed range, MAVLink wire type (MAV_PARAM_TYPE_*), meaning."""
 
     default: float
     low: float
     high: float
-    integer: bool = False
+    wire_type: int = REAL32
     doc: str = ""
+
+    @property
+    def integer(self) -> bool:
+        """True for the INT8/INT16/INT32 types."""
+        return self.wire_type != REAL32
 
 
 _G = ControllerGains()
 
+# The wire types of the ArduCopter names, with where ArduPilot declares them:
+#   SYSID_THISMAV, SYSID_MYGCS   AP_Int16  ArduCopter/Parameters.h (sysid_this_mav, sysid_my_gcs)
+#   ANGLE_MAX                    AP_Int16  libraries/AP_Vehicle/AP_MultiCopter.h (angle_max)
+#   WPNAV_SPEED, _UP, _DN        AP_Float  libraries/AC_WPNav/AC_WPNav.h (_wp_speed_*_cms)
+#   WPNAV_RADIUS                 AP_Float  libraries/AC_WPNav/AC_WPNav.h (_wp_radius_cm)
+#   LAND_SPEED                   AP_Int16  ArduCopter/Parameters.h (land_speed)
+#   RTL_ALT                      AP_Int32  ArduCopter/Parameters.h (rtl_altitude)
+#   FS_GCS_ENABLE                AP_Int8   ArduCopter/Parameters.h (failsafe_gcs)
+#   FS_GCS_TIMEOUT               AP_Float  ArduCopter/Parameters.h, ParametersG2 (fs_gcs_timeout)
+#   FENCE_ENABLE, FENCE_ACTION   AP_Int8   libraries/AC_Fence/AC_Fence.h (_enabled, _action)
+#   FENCE_RADIUS, FENCE_ALT_MAX  AP_Float  libraries/AC_Fence/AC_Fence.h (_circle_radius, _alt_max)
+#   BATT_CAPACITY                AP_Int32  libraries/AP_BattMonitor/AP_BattMonitor_Params.h
+#   BATT_CRT_MAH                 AP_Float  (same file: _pack_capacity, _critical_capacity)
 PARAMETERS: dict[str, ParamSpec] = {
-    "SYSID_THISMAV": ParamSpec(1, 1, 255, True, "this vehicle's system id (set by --sysid)"),
-    "SYSID_MYGCS": ParamSpec(255, 1, 255, True, "system id of the GCS whose heartbeats count"),
+    "SYSID_THISMAV": ParamSpec(1, 1, 255, INT16, "this vehicle's system id (set by --sysid)"),
+    "SYSID_MYGCS": ParamSpec(255, 1, 255, INT16, "system id of the GCS whose heartbeats count"),
     "PSC_KP": ParamSpec(_G.kp, 0.01, 20.0, doc="PD position gain Kp (Table 4.2), 1/s^2"),
     "PSC_KD": ParamSpec(_G.kd, 0.01, 20.0, doc="PD position gain Kd (Table 4.2), 1/s"),
     "PSC_KI": ParamSpec(_G.ki, 0.0, 10.0, doc="optional position integral gain, 1/s^3"),
@@ -52,20 +78,23 @@ PARAMETERS: dict[str, ParamSpec] = {
     "SYN_ETA_PHI": ParamSpec(_G.eta_phi, 0.0001, 1000.0, doc="eta_2 (roll)"),
     "SYN_ETA_THE": ParamSpec(_G.eta_theta, 0.0001, 1000.0, doc="eta_3 (pitch)"),
     "SYN_ETA_PSI": ParamSpec(_G.eta_psi, 0.0001, 1000.0, doc="eta_4 (yaw)"),
-    "ANGLE_MAX": ParamSpec(3000, 1000, 7000, True, "largest tilt, centidegrees"),
-    "WPNAV_SPEED": ParamSpec(500, 50, 2000, True, "horizontal approach speed, cm/s"),
-    "WPNAV_SPEED_UP": ParamSpec(500, 10, 1000, True, "climb rate, cm/s"),
-    "WPNAV_SPEED_DN": ParamSpec(300, 10, 500, True, "descent rate, cm/s"),
-    "LAND_SPEED": ParamSpec(50, 30, 200, True, "final descent rate in LAND, cm/s"),
-    "RTL_ALT": ParamSpec(1500, 200, 30000, True, "RTL return altitude, cm"),
-    "FS_GCS_ENABLE": ParamSpec(5, 0, 5, True, "GCS failsafe: 0 off, 1 RTL, 5 LAND"),
-    "FS_GCS_TIMEOUT": ParamSpec(5.0, 2.0, 120.0, doc="GCS heartbeat timeout, s"),
-    "FENCE_ENABLE": ParamSpec(1, 0, 1, True, "geofence on/off"),
-    "FENCE_ACTION": ParamSpec(1, 1, 2, True, "fence breach: 1 RTL, 2 LAND"),
-    "FENCE_RADIUS": ParamSpec(300.0, 30.0, 10000.0, doc="circular fence radius about home, m"),
-    "FENCE_ALT_MAX": ParamSpec(120.0, 10.0, 1000.0, doc="fence ceiling above home, m"),
-    "BATT_CAPACITY": ParamSpec(5000, 100, 100000, True, "battery capacity, mAh"),
-    "BATT_CRT_MAH": ParamSpec(500, 0, 100000, True, "remaining mAh that triggers LAND"),
+    "ANGLE_MAX": ParamSpec(3000, 1000, 7000, INT16, "largest tilt, centidegrees"),
+    "WPNAV_SPEED": ParamSpec(500, 50, 2000, REAL32, "horizontal approach speed, cm/s"),
+    "WPNAV_SPEED_UP": ParamSpec(500, 10, 1000, REAL32, "climb rate, cm/s"),
+    "WPNAV_SPEED_DN": ParamSpec(300, 10, 500, REAL32, "descent rate, cm/s"),
+    "WPNAV_RADIUS": ParamSpec(200, 5, 1000, REAL32, "AUTO: a waypoint is reached within, cm"),
+    "LAND_SPEED": ParamSpec(50, 30, 200, INT16, "final descent rate in LAND, cm/s"),
+    "RTL_ALT": ParamSpec(1500, 200, 30000, INT32, "RTL return altitude, cm"),
+    "FS_GCS_ENABLE": ParamSpec(
+        5, 0, 5, INT8, "GCS failsafe: 0 off, 1 RTL, 2 RTL (AUTO flies on), 3 RTL, 4 and 5 LAND"
+    ),
+    "FS_GCS_TIMEOUT": ParamSpec(5.0, 2.0, 120.0, REAL32, "GCS heartbeat timeout, s"),
+    "FENCE_ENABLE": ParamSpec(1, 0, 1, INT8, "geofence on/off"),
+    "FENCE_ACTION": ParamSpec(1, 1, 2, INT8, "fence breach: 1 RTL, 2 LAND"),
+    "FENCE_RADIUS": ParamSpec(300.0, 30.0, 10000.0, REAL32, "circular fence radius about home, m"),
+    "FENCE_ALT_MAX": ParamSpec(120.0, 10.0, 1000.0, REAL32, "fence ceiling above home, m"),
+    "BATT_CAPACITY": ParamSpec(5000, 100, 100000, INT32, "battery capacity, mAh"),
+    "BATT_CRT_MAH": ParamSpec(500, 0, 100000, REAL32, "remaining mAh that triggers LAND"),
     "SIM_PLUME_HZ": ParamSpec(5.0, 0.1, 50.0, doc="gas sensor report rate, Hz"),
     "SIM_NOISE_REL": ParamSpec(0.0, 0.0, 1.0, doc="gas sensor relative noise, one sigma"),
     "SIM_NOISE_ABS": ParamSpec(0.0, 0.0, 1.0, doc="gas sensor absolute noise, one sigma"),
@@ -116,7 +145,11 @@ class ParamStore:
 
     @staticmethod
     def check(name: str, value: object) -> float:
-        """The value as it would be stored, or :class:`ParamError` with the reason."""
+        """The value as it would be stored, or :class:`ParamError` with the reason.
+
+        An integer parameter takes a fractional value as ArduPilot's ``AP_Param::set_float``
+        does (0.01 towards the sign added, then truncated: 0.5 -> 0, 2.999 -> 3); the range is
+        checked on the result."""
         spec = PARAMETERS.get(name)
         if spec is None:
             raise ParamError(f"unknown parameter {name!r}")
@@ -126,9 +159,7 @@ class ParamStore:
         if not math.isfinite(number):
             raise ParamError(f"{name}: value {value!r} is not finite")
         if spec.integer:
-            if abs(number - round(number)) > 1e-6:
-                raise ParamError(f"{name}: must be a whole number, got {number:g}")
-            number = float(round(number))
+            number = float(_ardupilot_int_cast(number))
         if not spec.low <= number <= spec.high:
             raise ParamError(f"{name}: {number:g} is outside [{spec.low:g}, {spec.high:g}]")
         return number
@@ -141,6 +172,10 @@ class ParamStore:
             self._user_set[name] = number
             self._save()
         return number
+
+    def wire_type(self, name: str) -> int:
+        """The MAV_PARAM_TYPE_* that PARAM_VALUE carries for ``name``."""
+        return PARAMETERS[name].wire_type
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
@@ -171,3 +206,8 @@ class ParamStore:
             speed_up_max=v["WPNAV_SPEED_UP"] / 100.0,
             speed_down_max=v["WPNAV_SPEED_DN"] / 100.0,
         )  # fmt: skip
+
+
+def _ardupilot_int_cast(number: float) -> int:
+    """Float to integer as AP_Param::set_float stores it (0.01 towards the sign, truncate)."""
+    return int(number + (0.01 if number >= 0.0 else -0.01))

@@ -1,0 +1,127 @@
+"""MAV_CMD_DO_REPOSITION and MAV_CMD_CONDITION_YAW as ArduCopter handles them.
+
+Both come as COMMAND_INT (x, y in degrees * 1e7 with their ``frame``) or COMMAND_LONG (param5,
+param6 in degrees; ArduPilot converts such a COMMAND_LONG to COMMAND_INT with MAV_FRAME_GLOBAL).
+Each handler returns the MAV_RESULT for the COMMAND_ACK and sends a STATUSTEXT with the reason
+for every refusal (ArduCopter sends none; our contract does).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from protocol.frames import ned_from_geodetic
+from protocol.mavlink import mavlink as mav
+from protocol.modes import CopterMode
+from sitl.autopilot import Refusal
+from sitl.control import Setpoint
+
+if TYPE_CHECKING:
+    from sitl.vehicle import Vehicle
+
+__all__ = ["condition_yaw", "reposition"]
+
+_ABSOLUTE = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
+_RELATIVE = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+ALT_MAX_M = 83_000.0  # ArduPilot's LOCATION_ALT_MAX_M
+
+
+def _location(msg) -> tuple[float, float, float, int]:
+    """(lat deg, lon deg, alt m, MAV_FRAME) of a COMMAND_INT or COMMAND_LONG."""
+    if msg.get_type() == "COMMAND_INT":
+        return msg.x * 1e-7, msg.y * 1e-7, msg.z, msg.frame
+    return msg.param5, msg.param6, msg.param7, mav.MAV_FRAME_GLOBAL
+
+
+def _refuse(v: Vehicle, result: int, text: str) -> int:
+    v.announce(4, text)
+    return result
+
+
+def reposition(v: Vehicle, msg) -> int:
+    """DO_REPOSITION: fly to a global point in GUIDED (ArduCopter's
+    handle_command_int_do_reposition).
+
+    param2 bit MAV_DO_REPOSITION_FLAGS_CHANGE_MODE switches to GUIDED first; without it any
+    other mode is DENIED. Latitude/longitude outside the globe, both zero, or a relative
+    altitude of 0 (ArduPilot's Location::sanitize would replace them with "here") are DENIED,
+    as is a frame other than GLOBAL(_INT) / GLOBAL_RELATIVE_ALT(_INT). A target the vehicle
+    cannot fly (not flying, outside the fence, below home) is FAILED. param1 (speed) and
+    param4 (yaw) are ignored, as ArduCopter ignores them; the yaw being held stays.
+    """
+    ap = v.autopilot
+    change_mode = int(msg.param2) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    guided = ap.mode.number == CopterMode.GUIDED
+    if not guided and not change_mode:
+        text = f"Reposition refused: mode {ap.mode.name} is not GUIDED"
+        return _refuse(v, mav.MAV_RESULT_DENIED, text)
+    lat, lon, alt, frame = _location(msg)
+    if not all(math.isfinite(x) for x in (lat, lon, alt)):
+        return _refuse(v, mav.MAV_RESULT_DENIED, "Reposition refused: not a finite number")
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (lat == 0.0 and lon == 0.0):
+        return _refuse(v, mav.MAV_RESULT_DENIED, "Reposition refused: bad latitude/longitude")
+    if abs(alt) > ALT_MAX_M:
+        return _refuse(v, mav.MAV_RESULT_DENIED, "Reposition refused: absurd altitude")
+    if frame in _RELATIVE:
+        if alt == 0.0:
+            return _refuse(v, mav.MAV_RESULT_DENIED, "Reposition refused: altitude 0 above home")
+        alt_amsl = v.origin[2] - ap.home_ned[2] + alt
+    elif frame in _ABSOLUTE:
+        alt_amsl = alt
+    else:
+        return _refuse(v, mav.MAV_RESULT_DENIED, f"Reposition refused: frame {frame} not supported")
+    if not ap.flying:
+        return _refuse(v, mav.MAV_RESULT_FAILED, "Reposition refused: not flying")
+    target = Setpoint(position_ned=ned_from_geodetic(v.origin, lat, lon, alt_amsl),
+                      yaw_rad=_held_yaw(v))  # fmt: skip
+    try:
+        if not guided:
+            ap.set_mode(CopterMode.GUIDED)
+        ap.set_guided_target(target)
+    except Refusal as refusal:
+        return _refuse(v, mav.MAV_RESULT_FAILED, str(refusal))
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _held_yaw(v: Vehicle) -> float:
+    """The yaw GUIDED is holding (a CONDITION_YAW target survives a reposition), rad."""
+    current = v.autopilot.mode.target if v.autopilot.mode.number == CopterMode.GUIDED else None
+    if current is not None and current.yaw_rad is not None:
+        return current.yaw_rad
+    return v.autopilot.yaw
+
+
+def condition_yaw(v: Vehicle, msg) -> int:
+    """CONDITION_YAW (ArduCopter's handle_MAV_CMD_CONDITION_YAW): param1 angle 0..360 deg,
+    param2 rate deg/s, param3 direction (-1 ccw, 1 cw), param4 0 absolute (0 = north) or 1
+    relative to the current heading (then param3 gives the sense; 0 counts as cw).
+
+    Bad param1/param4 are FAILED, as ArduCopter answers. The new heading is applied to the
+    GUIDED target while flying; elsewhere the command is FAILED with the reason (ArduCopter
+    would store it for later). The turn is flown at the controller's own rate, the short way
+    round for an absolute angle: param2 and param3 (for absolute angles) are not modelled.
+    """
+    angle, _rate, direction, relative = msg.param1, msg.param2, msg.param3, msg.param4
+    if not (0.0 <= angle <= 360.0) or relative not in (0.0, 1.0):
+        text = "Yaw refused: param1 must be 0..360 deg, param4 0 or 1"
+        return _refuse(v, mav.MAV_RESULT_FAILED, text)
+    ap = v.autopilot
+    if ap.mode.number != CopterMode.GUIDED or not ap.flying:
+        return _refuse(v, mav.MAV_RESULT_FAILED, "Yaw refused: not flying in GUIDED")
+    if relative:
+        sense = -1.0 if direction < 0 else 1.0
+        yaw = _held_yaw(v) + sense * math.radians(angle)
+    else:
+        yaw = math.radians(angle)
+    yaw = math.atan2(math.sin(yaw), math.cos(yaw))
+    current = ap.mode.target
+    if current is None:
+        target = Setpoint.hold(ap.mode.hold_ned, yaw)
+    else:
+        target = Setpoint(current.position_ned, current.velocity_ned, yaw, None)
+    try:
+        ap.set_guided_target(target)
+    except Refusal as refusal:
+        return _refuse(v, mav.MAV_RESULT_FAILED, str(refusal))
+    return mav.MAV_RESULT_ACCEPTED
