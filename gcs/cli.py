@@ -1,6 +1,9 @@
 """The ``plumefleet`` command: one entry point, one sub-command per job.
 
 Sub-commands import their implementation only when run, so ``plumefleet --help`` is fast.
+Exit codes of ``gcs`` and ``run``: 0 the mission converged; 1 it did not, or failed (also
+on Ctrl-C and SIGTERM), with summary.json's ``failure`` saying why and one line
+``plumefleet gcs: mission failed: REASON`` on stderr; 2 bad arguments or files.
 """
 
 from __future__ import annotations
@@ -62,8 +65,17 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
         "--sensor",
         choices=["vehicle", "model"],
         default="vehicle",
-        help="vehicle: the drones' PLUME readings; model: the scenario's plume at "
-        "their reported positions (autopilots without a gas sensor)",
+        help="vehicle: the drones' gas readings (NAMED_VALUE_FLOAT, see --gas-name); "
+        "model: the scenario's plume at their reported positions (autopilots without a "
+        "gas sensor; no gas stream is asked for)",
+    )
+    p.add_argument(
+        "--gas-name",
+        type=_gas_name,
+        default="PLUME",
+        metavar="NAME",
+        help="the NAMED_VALUE_FLOAT name that carries the gas readings with --sensor "
+        "vehicle (default PLUME; e.g. what an ArduPilot Lua script sends)",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the PSO and extra start points")
     _live_options(p, zenoh_role="listens on", fleet="default")
@@ -112,6 +124,15 @@ def _rerun_mode(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _gas_name(text: str) -> str:
+    """A NAMED_VALUE_FLOAT name: 1 to 10 printable ASCII characters, no spaces."""
+    if not 1 <= len(text) <= 10 or not all(33 <= ord(c) < 127 for c in text):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a NAMED_VALUE_FLOAT name (1 to 10 printable ASCII characters)"
+        )
+    return text
+
+
 def _fleet_name(text: str) -> str:
     from protocol.bus import check_fleet_name
 
@@ -133,7 +154,9 @@ def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         metavar="URL",
         help="udpout:HOST:PORT (a vehicle listening there), udpin:HOST:PORT "
-        "(listen; many vehicles may send here) or tcp:HOST:PORT; repeatable",
+        "(listen; many vehicles may send here), tcp:HOST:PORT (e.g. ArduCopter SITL's "
+        "5760) or serial:DEVICE:BAUD (USB or a telemetry radio; the stream rates are sized "
+        "to BAUD); repeatable",
     )
     p.add_argument(
         "--vehicles",
@@ -221,12 +244,15 @@ def _run_gcs(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         summary = asyncio.run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
-                                  expected, args.seed, listeners=live.listeners))  # fmt: skip
+                                  expected, args.seed, listeners=live.listeners,
+                                  gas_name=args.gas_name))  # fmt: skip
     except TransportError as exc:
         return fail("gcs", exc)
+    except KeyboardInterrupt:  # before the mission's own handlers were in place
+        summary = _interrupted_summary(scenario, args)
     finally:
         live.close()
-    return _report(summary, args.out)
+    return _report(summary, args.out, "gcs")
 
 
 def _run_run(args: argparse.Namespace) -> int:
@@ -243,16 +269,29 @@ def _run_run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         summary = run_mission(scenario, scenario_arg, drones, args.out, args.speedup, args.seed,
-                              args.sensor, live.listeners)  # fmt: skip
+                              args.sensor, live.listeners, args.gas_name)  # fmt: skip
     except LaunchError as exc:
         fail("run", exc)
         return 1  # the arguments were fine; the machine could not start a vehicle
+    except KeyboardInterrupt:  # while the vehicles were starting, before the mission
+        summary = _interrupted_summary(scenario, args)
     finally:
         live.close()
-    return _report(summary, args.out)
+    return _report(summary, args.out, "run")
 
 
-def _report(summary: dict, out: Path) -> int:
+def _interrupted_summary(scenario, args: argparse.Namespace) -> dict:
+    from gcs.outputs import failure_summary, write_summary
+
+    summary = failure_summary("interrupted (before the mission started)", scenario.source,
+                              args.sensor)  # fmt: skip
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_summary(args.out / "summary.json", summary)
+    return summary
+
+
+def _report(summary: dict, out: Path, command: str) -> int:
+    """The result line on stdout (and the failure as one line on stderr); the exit code."""
     err = summary.get("error_m")
     est = summary.get("source_estimate") or {}
     print(f"converged: {summary['converged']}  iterations {summary['iterations']}  "
@@ -260,6 +299,9 @@ def _report(summary: dict, out: Path) -> int:
           f"{round(est['max_error_m'], 3) if est else None} m  min separation "
           f"{summary['min_separation_m'] and round(summary['min_separation_m'], 2)} m  "
           f"wall {summary['wall_time_s']:.0f} s  -> {out / 'summary.json'}")  # fmt: skip
+    if summary.get("failure"):
+        print(f"plumefleet {command}: mission failed: {summary['failure']}", file=sys.stderr)
+        return 1
     return 0 if summary["converged"] else 1
 
 
@@ -359,8 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt:  # gcs and run write their summary first; other commands stop
+        print(f"plumefleet {args.command}: interrupted", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import numpy as np
 
 from gcs.clock import MissionClock
 from gcs.transport import Address, Transport, open_transport
-from gcs.vehicle_link import VehicleLink
+from gcs.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
 from protocol.mavlink import gcs_heartbeat, new_codec
 from protocol.mavlink import mavlink as mav
 
@@ -27,7 +27,8 @@ log = logging.getLogger("plumefleet.gcs")
 
 
 class Fleet:
-    """All vehicles the GCS talks to."""
+    """All vehicles the GCS talks to; ``gas_name`` is the NAMED_VALUE_FLOAT name each
+    vehicle's gas readings carry."""
 
     def __init__(
         self,
@@ -35,8 +36,10 @@ class Fleet:
         mission_origin: tuple[float, float, float],
         signing_key: bytes | None = None,
         on_vehicle: Callable[[VehicleLink], None] | None = None,
+        gas_name: str = DEFAULT_GAS_NAME,
     ) -> None:
         self.clock = clock
+        self.gas_name = gas_name
         self.mission_origin = mission_origin
         self.signing_key = signing_key
         self.encoder = new_codec(GCS_SYSID, 190, signing_key)
@@ -61,7 +64,7 @@ class Fleet:
             if msg.get_type() != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:
                 return
             vehicle = VehicleLink(sysid, transport, addr, self.encoder, self.clock,
-                                  self.mission_origin)  # fmt: skip
+                                  self.mission_origin, self.gas_name)  # fmt: skip
             self.vehicles[sysid] = vehicle
             if self.on_vehicle:
                 self.on_vehicle(vehicle)
@@ -97,7 +100,7 @@ class Fleet:
         if self._heartbeat_task is not None:
             self._heartbeat_task.cancel()
         for transport in self.transports:
-            if transport.bad_data:
-                log.warning("%s: %d malformed MAVLink frames dropped", transport.url,
-                            transport.bad_data)  # fmt: skip
+            report = transport.stats.report()
+            if report:
+                log.warning("%s: %s", transport.url, report)
             transport.close()

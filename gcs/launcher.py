@@ -113,15 +113,17 @@ def run_mission(
     seed: int,
     sensor: str,
     listeners: list | None = None,
+    gas_name: str = "PLUME",
 ) -> dict[str, Any]:
-    """Start the vehicles, fly, stop them; returns the summary."""
+    """Start the vehicles, fly, stop them; returns the summary (Ctrl-C or SIGTERM during
+    the flight end the mission with failure "interrupted (...)", see gcs/runner.py)."""
     fleet = SitlFleet(scenario_arg, out_dir, speedup, seed)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         urls = fleet.start(start_positions(scenario, drones, seed))
         fleet.check_started()
         return asyncio.run(fly(scenario, urls, out_dir, speedup, sensor, drones, seed,
-                               listeners=listeners))  # fmt: skip
+                               listeners=listeners, gas_name=gas_name))  # fmt: skip
     finally:
         fleet.stop()
         signal.signal(signal.SIGTERM, previous)

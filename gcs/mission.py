@@ -2,6 +2,9 @@
 
 connect -> configure -> GUIDED -> arm -> take off -> go to start -> search -> converged (or
 out of iterations) -> source estimate -> final action -> done. Every transition is logged.
+Every way it can end early (a vehicle refusing what the mission needs, arming or take-off
+refused, vehicles lost, no gas readings, Ctrl-C or SIGTERM through :meth:`Mission.abort`)
+ends the same way: ``failure`` says why in summary.json, which is always written.
 During the search, one PSO iteration runs per ``period_s`` of sim time; between iterations
 the separation guard runs at ``guard_rate_hz`` and sends the (guarded) targets. A vehicle
 that stops heart-beating is dropped from the swarm and rejoins when it comes back; with
@@ -24,12 +27,13 @@ import numpy as np
 
 from gcs.clock import MissionClock
 from gcs.fleet import Fleet
+from gcs.link_budget import budget_vehicles
 from gcs.outputs import ProgressDisplay, SamplesWriter, write_summary
 from gcs.pso import ParticleSwarm
 from gcs.separation import SeparationGuard
 from gcs.source_fit import fit_source
 from gcs.starts import start_positions
-from gcs.vehicle_link import CommandFailed, GasSample, VehicleLink
+from gcs.vehicle_link import CommandFailed, GasSample, VehicleLink, streams_for
 from protocol.modes import CopterMode
 from protocol.scenario import Scenario, scenario_to_dict
 from sitl.environment import GaussianPlume, plume_from_section
@@ -42,6 +46,9 @@ LOST_AFTER_SIM_S = 3.0
 LOST_AFTER_MIN_WALL_S = 1.5
 START_TIMEOUT_SIM_S = 240.0
 LANDING_TIMEOUT_SIM_S = 300.0
+CLIMB_TIMEOUT_SIM_S = 60.0
+ARM_TIMEOUT_SIM_S = 120.0  # ArduCopter refuses arming for ~30 sim s after boot (no position yet)
+GAS_TIMEOUT_SIM_S = 20.0  # --sensor vehicle: sim s after configure for a first gas reading
 
 
 class MissionFailed(Exception):
@@ -108,6 +115,8 @@ class Mission:
         self.samples_writer: SamplesWriter | None = None
         self.converged = False
         self.failure: str | None = None
+        self._abort_reason: str | None = None
+        self._body: asyncio.Task | None = None
         self._wall_start = time.monotonic()
         s = scenario
         self.guard = SeparationGuard(s.mission.separation_m, s.search.min_ned, s.search.max_ned)
@@ -131,38 +140,80 @@ class Mission:
         self.event(f"mission: {status}")
 
     # -- the run -----------------------------------------------------------------------------
+    def abort(self, reason: str) -> None:
+        """End the mission now with ``failure`` = ``reason`` (the first reason given wins);
+        safe to call at any time, also before :meth:`run` or after it ended."""
+        if self._abort_reason is None:
+            self._abort_reason = reason
+            if self._body is not None:
+                self._body.cancel()
+
     async def run(self) -> dict[str, Any]:
         """Fly the whole mission; returns the summary (also written to summary.json)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.samples_writer = SamplesWriter(self.out_dir / "samples.csv")
-        streamer = None
+        helpers = []
         if self.listeners:
             self.emit("scenario", {"source": self.scenario.source,
                                    "scenario": scenario_to_dict(self.scenario)})  # fmt: skip
-            streamer = asyncio.create_task(self._stream_states())
+            helpers.append(asyncio.create_task(self._stream_states()))
+        self._body = asyncio.create_task(self._fly(helpers))
+        if self._abort_reason is not None:
+            self._body.cancel()
+        estimate = None
         try:
-            await self._connect()
-            await self._configure()
-            await self._take_off()
-            await self._go_to_start()
-            await self._search()
-            self.transition("source estimate")
-            estimate = self._estimate()
-            await self._final_action()
-        except MissionFailed as exc:
-            self.failure = str(exc)
-            self.event(f"mission failed: {exc}")
-            estimate = self._estimate_or_none()
+            estimate = await self._body
+        except (MissionFailed, CommandFailed) as exc:
+            self._fail(str(exc))
+        except asyncio.CancelledError:
+            if self._abort_reason is None or not self._body.cancelled():
+                raise  # run itself was cancelled, not the mission aborted
+            self._fail(self._abort_reason)
         finally:
-            if streamer is not None:
-                streamer.cancel()
+            for task in helpers:
+                task.cancel()
             self.samples_writer.flush()
             self.samples_writer.close()
+        if self.failure is not None:
+            estimate = self._estimate_or_none()
         summary = self._summary(estimate)
         write_summary(self.out_dir / "summary.json", summary)
         self.emit("summary", summary)
         self.transition("done" if self.failure is None else "failed")
         return summary
+
+    def _fail(self, reason: str) -> None:
+        self.failure = reason
+        self.event(f"mission failed: {reason}")
+
+    async def _fly(self, helpers: list[asyncio.Task]):
+        """Every state from connect to the final action; returns the source estimate."""
+        await self._connect()
+        await self._configure()
+        if self.sensor == "vehicle":
+            helpers.append(asyncio.create_task(self._watch_gas()))
+        await self._take_off()
+        await self._go_to_start()
+        await self._search()
+        self.transition("source estimate")
+        estimate = self._estimate()
+        await self._final_action()
+        return estimate
+
+    async def _watch_gas(self) -> None:
+        """--sensor vehicle: after GAS_TIMEOUT_SIM_S, name each vehicle that sent no gas
+        reading; abort the mission when none did."""
+        await self.clock.sleep(GAS_TIMEOUT_SIM_S)
+        name = self.fleet.gas_name
+        active = self._active()
+        silent = [p.vehicle.sysid for p in active if p.vehicle.gas_readings == 0]
+        for sysid in silent:
+            self.event(f"vehicle {sysid}: no NAMED_VALUE_FLOAT {name!r} within "
+                       f"{GAS_TIMEOUT_SIM_S:.0f} sim s; it flies without gas readings")  # fmt: skip
+        if active and len(silent) == len(active):
+            self.abort(f"no vehicle sent a NAMED_VALUE_FLOAT named {name!r} within "
+                       f"{GAS_TIMEOUT_SIM_S:.0f} sim s; for vehicles without a gas sensor use "
+                       "--sensor model (or --gas-name for the name they send)")  # fmt: skip
 
     async def _connect(self) -> None:
         self.transition("connect")
@@ -182,22 +233,43 @@ class Mission:
         self.event("vehicles: " + ", ".join(str(p.vehicle.sysid) for p in self.particles))
 
     async def _each(self, what: str, action) -> None:
-        results = await asyncio.gather(*(action(p) for p in self.particles if p.active),
-                                       return_exceptions=True)  # fmt: skip
-        for p, result in zip([p for p in self.particles if p.active], results, strict=True):
-            if isinstance(result, Exception):
-                self.event(f"vehicle {p.vehicle.sysid}: {what} failed: {result}")
+        """``action(particle)`` for every active particle at once; a particle whose action
+        raises leaves the swarm; with fewer than 2 left the mission fails, naming why."""
+        active = [p for p in self.particles if p.active]
+        results = await asyncio.gather(*(action(p) for p in active), return_exceptions=True)
+        reasons = []
+        for p, result in zip(active, results, strict=True):
+            if isinstance(result, BaseException):
+                if not isinstance(result, Exception):
+                    raise result  # cancelled: the mission is being aborted
+                reason = (str(result) if isinstance(result, CommandFailed)
+                          else f"vehicle {p.vehicle.sysid}: {what} failed: {result!r}")  # fmt: skip
+                self.event(reason)
+                reasons.append(reason)
                 p.active = False
         if sum(p.active for p in self.particles) < 2:
-            raise MissionFailed(f"fewer than 2 vehicles left after {what}")
+            raise MissionFailed(f"fewer than 2 vehicles left after {what}: " + "; ".join(reasons))
 
     async def _configure(self) -> None:
         self.transition("configure")
+        streams = streams_for(self.sensor)
+        link = self.scenario.link  # link budget (gcs/link_budget.py): rates sized to the link
+        for line in budget_vehicles([p.vehicle for p in self.particles], streams,
+                                    self.scenario.mission.guard_rate_hz, link.baud,
+                                    self.clock.speedup, self.fleet.signing_key is not None,
+                                    link.headroom):  # fmt: skip
+            self.event(line)
 
         async def configure(p: Particle) -> None:
-            await p.vehicle.request_streams()
-            timeout = await p.vehicle.read_param("FS_GCS_TIMEOUT")
-            log.info("vehicle %d: FS_GCS_TIMEOUT %.1f s", p.vehicle.sysid, timeout)
+            v = p.vehicle
+            await v.request_version()
+            await v.request_streams(streams, warn=self.event)
+            await v.request_origin()
+            try:
+                timeout = await v.read_param("FS_GCS_TIMEOUT", timeout_wall_s=1.0)
+                log.info("vehicle %d: FS_GCS_TIMEOUT %.1f s", v.sysid, timeout)
+            except CommandFailed as exc:  # optional: only logged
+                self.event(f"{exc}; its GCS failsafe timeout is unknown")
 
         await self._each("configure", configure)
 
@@ -205,17 +277,18 @@ class Mission:
         self.transition("guided")
         await self._each("GUIDED", lambda p: p.vehicle.set_mode(CopterMode.GUIDED))
         self.transition("arm")
-        await self._each("arming", lambda p: p.vehicle.arm(log=self.event))
+        await self._each("arming", lambda p: p.vehicle.arm(ARM_TIMEOUT_SIM_S, log=self.event))
         self.transition("take off")
 
         async def take_off(p: Particle) -> None:
             home_d = p.vehicle.position_ned[2]
             altitude = max(2.0, home_d - p.start_ned[2])
             await p.vehicle.takeoff(altitude)
-            end = self.clock.now() + 60.0
+            end = self.clock.now() + CLIMB_TIMEOUT_SIM_S
             while p.vehicle.position_ned[2] > p.start_ned[2] + 0.5 * altitude:
                 if self.clock.now() > end:
-                    raise CommandFailed("take-off did not climb")
+                    raise CommandFailed(f"vehicle {p.vehicle.sysid}: take-off did not climb "
+                                        f"within {CLIMB_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip
                 await self.clock.sleep(0.2)
 
         await self._each("take-off", take_off)
@@ -245,6 +318,7 @@ class Mission:
 
     def _check_links(self) -> None:
         timeout = max(LOST_AFTER_SIM_S / self.clock.speedup, LOST_AFTER_MIN_WALL_S)
+        lost = []
         for p in self.particles:
             v = p.vehicle
             flying = v.state.armed and v.state.mode == CopterMode.GUIDED
@@ -255,8 +329,13 @@ class Mission:
             elif not p.active and p.lost and v.alive(timeout) and flying:
                 p.active = True
                 self.event(f"vehicle {v.sysid} is back: rejoins the swarm")
-        if len(self._active()) < 2:
-            raise MissionFailed("fewer than 2 vehicles remain")
+            if not v.alive(timeout):
+                lost.append(str(v.sysid))
+        left = len(self._active())
+        if left < 2:
+            why = f"no heartbeat for {timeout:.1f} s from vehicle(s) {', '.join(lost)}"
+            raise MissionFailed(f"all vehicles lost: {why}" if left == 0
+                                else f"fewer than 2 vehicles remain: {why}")  # fmt: skip
 
     def _guard_tick(self, leader: int | None, guard: SeparationGuard | None = None) -> None:
         """Separation guard (``guard``, default the search box's) at the telemetry rate;
@@ -376,6 +455,11 @@ class Mission:
         return stalled and spread <= self._gather_radius(n_active)
 
     def _estimate_or_none(self):
+        """The source estimate from what was sampled before a failure, or None (recorded
+        as an event) when there is nothing to fit."""
+        if not self.all_samples:
+            self.event("no source estimate: no gas samples")
+            return None
         try:
             return self._estimate()
         except (ValueError, np.linalg.LinAlgError) as exc:

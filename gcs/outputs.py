@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 from gcs.vehicle_link import GasSample
 
-__all__ = ["ProgressDisplay", "SamplesWriter", "write_summary"]
+__all__ = ["ProgressDisplay", "SamplesWriter", "failure_summary", "write_summary"]
 
 
 class SamplesWriter:
@@ -49,6 +49,25 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n", "utf-8")
     os.replace(tmp, path)
+
+
+def failure_summary(failure: str, scenario_source: str, sensor: str) -> dict[str, Any]:
+    """The summary of a mission that ended before it flew (every result key empty)."""
+    return {
+        "converged": False,
+        "iterations": 0,
+        "sim_time_s": 0.0,
+        "wall_time_s": 0.0,
+        "scenario": scenario_source,
+        "sensor": sensor,
+        "failure": failure,
+        "best_position_ned": None,
+        "best_concentration": None,
+        "error_m": None,
+        "min_separation_m": None,
+        "source_estimate": None,
+        "vehicles": {},
+    }
 
 
 class ProgressDisplay:

@@ -1,20 +1,31 @@
-"""Run a mission against a set of vehicle URLs on one event loop (``plumefleet gcs``)."""
+"""Run a mission against a set of vehicle URLs on one event loop (``plumefleet gcs``).
+
+SIGINT (Ctrl-C) and SIGTERM during the flight abort the mission the same way as any other
+failure: summary.json is written with ``failure`` "interrupted (SIGINT)" (or SIGTERM), and
+the summary is returned; the previous signal handlers are back in place afterwards.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import signal
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from gcs.clock import MissionClock
 from gcs.fleet import Fleet
 from gcs.mission import Mission
+from gcs.vehicle_link import DEFAULT_GAS_NAME
 from protocol.scenario import Scenario
 
 __all__ = ["fly"]
 
 log = logging.getLogger("plumefleet.gcs")
+
+_INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
 
 
 async def fly(
@@ -27,16 +38,39 @@ async def fly(
     seed: int = 0,
     signing_key: bytes | None = None,
     listeners: list | None = None,
+    gas_name: str = DEFAULT_GAS_NAME,
 ) -> dict[str, Any]:
-    """Open the vehicles, fly the scenario, close everything; returns the summary."""
+    """Open the vehicles, fly the scenario, close everything; returns the summary.
+
+    Raises TransportError (before anything flies) for a URL that cannot be opened."""
     clock = MissionClock(speedup)
     origin = (scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
-    fleet = Fleet(clock, origin, signing_key)
-    await fleet.open(urls)
+    fleet = Fleet(clock, origin, signing_key, gas_name=gas_name)
+    mission = Mission(scenario, fleet, clock, out_dir, sensor, expected, seed,
+                      listeners=listeners)  # fmt: skip
+    with _interrupts_abort(mission):
+        await fleet.open(urls)
+        try:
+            return await mission.run()
+        finally:
+            fleet.close()
+            await asyncio.sleep(0)
+
+
+@contextlib.contextmanager
+def _interrupts_abort(mission: Mission) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM call ``mission.abort("interrupted (SIG...)")`` on
+    the running loop. (``signal.signal``, not ``loop.add_signal_handler``: the handlers
+    that were there, e.g. ``plumefleet run``'s, are restored on the way out.)"""
+    loop = asyncio.get_running_loop()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        loop.call_soon_threadsafe(mission.abort, f"interrupted ({name})")
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in _INTERRUPTS}
     try:
-        mission = Mission(scenario, fleet, clock, out_dir, sensor, expected, seed,
-                          listeners=listeners)  # fmt: skip
-        return await mission.run()
+        yield
     finally:
-        fleet.close()
-        await asyncio.sleep(0)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

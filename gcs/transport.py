@@ -1,20 +1,31 @@
-"""Sockets to vehicles: ``udpin`` (listen; many vehicles may send to one port),
-``udpout`` (send to a vehicle that listens) and ``tcp`` (connect), on one asyncio loop.
+"""Links to vehicles: ``udpin`` (listen; many vehicles may send to one port),
+``udpout`` (send to a vehicle that listens), ``tcp`` (connect, as to ArduCopter SITL's
+5760) and ``serial:DEVICE:BAUD`` (a flight controller on USB or a telemetry radio, which
+may carry many vehicles), on one asyncio loop.
 
 Every transport decodes what arrives with one MAVLink decoder per remote address (so one
 peer's garbage never corrupts another's stream) and hands each message to ``on_message``
 with the address it came from. Binds to 127.0.0.1 unless the URL names another host.
+A frame split across reads decodes whole (the decoder keeps the partial frame). What the
+decoders drop is counted by cause in ``Transport.stats`` and logged at close; bytes outside
+any frame (ArduCopter SITL's boot console text on its TCP port) and messages with ids our
+dialect lacks are told apart there, see gcs/decode_stats.py for what each cause means.
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 from collections.abc import Callable
 from typing import Any
 
+from gcs.decode_stats import DecodeStats
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
 
 __all__ = ["Transport", "TransportError", "open_transport"]
+
+MAX_SERIAL_PENDING_BYTES = 65536  # written when the port takes it; past this frames are dropped
+SERIAL_RETRY_S = 0.5  # after a failed read, the port is read again this much later
 
 Address = tuple[str, int]
 OnMessage = Callable[[Any, Address, "Transport"], None]
@@ -25,7 +36,8 @@ class TransportError(ValueError):
 
 
 class Transport:
-    """One socket and its per-peer decoders; ``send`` writes raw MAVLink bytes."""
+    """One socket or serial port and its per-peer decoders; ``send`` writes raw MAVLink
+    bytes. ``baud`` is the serial URL's bit rate (None for sockets)."""
 
     def __init__(self, url: str, kind: str, on_message: OnMessage, signing_key: bytes | None):
         self.url = url
@@ -34,10 +46,12 @@ class Transport:
         self.signing_key = signing_key
         self.decoders: dict[Address, Any] = {}
         self.default_peer: Address | None = None
-        self.bad_data = 0
+        self.stats = DecodeStats()  # what the decoders dropped, by cause (gcs/decode_stats.py)
         self._udp: asyncio.DatagramTransport | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task | None = None
+        self._serial: _SerialPort | None = None
+        self.baud: int | None = None
 
     def feed(self, data: bytes, addr: Address) -> None:
         decoder = self.decoders.get(addr)
@@ -46,14 +60,12 @@ class Transport:
         try:
             messages = decoder.parse_buffer(data) or []
         except Exception:  # pymavlink can raise on malformed input even when robust
-            self.bad_data += 1
+            self.stats.decoder_failed()
             decoder.buf = bytearray()
             decoder.buf_index = 0
             return
         for msg in messages:
-            if msg.get_type() == "BAD_DATA":
-                self.bad_data += 1
-            else:
+            if self.stats.accept(msg, addr):
                 self.on_message(msg, addr, self)
 
     def send(self, data: bytes, addr: Address | None = None) -> None:
@@ -63,6 +75,8 @@ class Transport:
             self._udp.sendto(data, target)
         elif self._writer is not None:
             self._writer.write(data)
+        elif self._serial is not None:
+            self._serial.write(data)
 
     def close(self) -> None:
         if self._udp is not None:
@@ -71,6 +85,8 @@ class Transport:
             self._writer.close()
         if self._reader_task is not None:
             self._reader_task.cancel()
+        if self._serial is not None:
+            self._serial.close()
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -89,11 +105,15 @@ async def open_transport(
 ) -> Transport:
     """Open the socket a vehicle URL names (see the module docstring)."""
     try:
-        kind, host, port = parse_endpoint(url, ("udpin", "udpout", "tcp"))
+        kind, host, port = parse_endpoint(url, ("udpin", "udpout", "tcp", "serial"))
     except ValueError as exc:
         raise TransportError(str(exc)) from None
     transport = Transport(url, kind, on_message, signing_key)
     loop = asyncio.get_running_loop()
+    if kind == "serial":
+        transport._serial = _SerialPort(url, host, port, transport, loop)
+        transport.baud = port
+        return transport
     try:
         if kind == "udpin":
             udp, _ = await loop.create_datagram_endpoint(
@@ -119,3 +139,76 @@ async def open_transport(
 async def _read_stream(transport: Transport, reader: asyncio.StreamReader, addr: Address):
     while data := await reader.read(65536):
         transport.feed(data, addr)
+
+
+class _SerialPort:
+    """A serial port opened non-blocking with pyserial (8N1 at ``baud``): the loop reads it
+    with ``add_reader``; writes go out as the port takes them (``add_writer``), never
+    blocking the loop. Raises TransportError when the port cannot be opened."""
+
+    def __init__(self, url: str, device: str, baud: int, transport: Transport, loop) -> None:
+        import serial  # pyserial
+
+        try:
+            self.port = serial.Serial(device, baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise TransportError(f"cannot open {url}: {exc}") from None
+        self.fd = self.port.fileno()
+        os.set_blocking(self.fd, False)
+        self.address: Address = (device, baud)
+        self.transport = transport
+        self.loop = loop
+        self.pending = bytearray()
+        self.drops = 0
+        self.read_errors = 0
+        self._writing = False
+        self._retry: asyncio.TimerHandle | None = None
+        loop.add_reader(self.fd, self._readable)
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.fd, 65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:  # EIO: a USB adapter unplugged, a pseudo-terminal's other end closed
+            self.read_errors += 1  # keep the port; read again a little later, not at once
+            self.loop.remove_reader(self.fd)
+            self._retry = self.loop.call_later(SERIAL_RETRY_S, self.loop.add_reader, self.fd,
+                                               self._readable)  # fmt: skip
+            return
+        if data:
+            self.transport.feed(data, self.address)
+
+    def write(self, data: bytes) -> None:
+        """Queue one whole frame (dropped, and counted, if the queue is full) and write."""
+        if len(self.pending) + len(data) > MAX_SERIAL_PENDING_BYTES:
+            self.drops += 1
+            return
+        self.pending += data
+        self._flush()
+
+    def _flush(self) -> None:
+        while self.pending:
+            try:
+                n = os.write(self.fd, bytes(self.pending))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # the device went away: what is queued is lost
+                self.drops += 1
+                self.pending.clear()
+                break
+            del self.pending[:n]
+        if self.pending and not self._writing:
+            self.loop.add_writer(self.fd, self._flush)
+            self._writing = True
+        elif not self.pending and self._writing:
+            self.loop.remove_writer(self.fd)
+            self._writing = False
+
+    def close(self) -> None:
+        if self._retry is not None:
+            self._retry.cancel()
+        self.loop.remove_reader(self.fd)
+        if self._writing:
+            self.loop.remove_writer(self.fd)
+        self.port.close()

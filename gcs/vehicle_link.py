@@ -10,30 +10,70 @@ origins of their own line up with SITL drones that share the scenario's.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import logging
 import math
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 from gcs.clock import MissionClock
+from gcs.link_budget import BudgetPlan, TargetPacer
+from gcs.param_codec import encodes_bytewise, param_value_as_float
 from gcs.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import gcs_heartbeat
 from protocol.mavlink import mavlink as mav
 
-__all__ = ["CommandFailed", "GasSample", "VehicleLink"]
+__all__ = [
+    "DEFAULT_GAS_NAME",
+    "STREAMS",
+    "CommandFailed",
+    "GasSample",
+    "Stream",
+    "VehicleLink",
+    "streams_for",
+]
+
+log = logging.getLogger("plumefleet.gcs")
 
 ACK_TIMEOUT_WALL_S = 1.0
 COMMAND_RETRIES = 3
-STREAMS_HZ = {  # what the mission needs, and nothing else (a real autopilot streams on request)
-    "LOCAL_POSITION_NED": 10.0,
-    "ATTITUDE": 10.0,
-    "NAMED_VALUE_FLOAT": 5.0,
-    "SYS_STATUS": 1.0,
-    "EXTENDED_SYS_STATE": 2.0,
-    "SERVO_OUTPUT_RAW": 2.0,
-    "GLOBAL_POSITION_INT": 1.0,
-}
+ORIGIN_TIMEOUT_SIM_S = 120.0  # an ArduCopter sets its EKF origin some 30 sim s after boot
+ORIGIN_RETRY_SIM_S = 2.0
+VERSION_WAIT_WALL_S = 1.0
+REASON_GRACE_WALL_S = 0.05  # after a refusal with no STATUSTEXT yet, wait this long for one
+DEFAULT_GAS_NAME = "PLUME"
+
+Warn = Callable[[str], None]
+
+
+@dataclass(frozen=True, slots=True)
+class Stream:
+    """A message the GCS asks a vehicle to send (SET_MESSAGE_INTERVAL) at ``rate_hz``; a
+    ``needed`` one refused ends that vehicle's part, an optional one refused is a warning."""
+
+    name: str
+    rate_hz: float
+    needed: bool
+    why: str
+
+
+STREAMS: tuple[Stream, ...] = (  # the one rate table: what the mission asks for, nothing else
+    Stream("LOCAL_POSITION_NED", 10.0, True, "positions and velocities: the search"),
+    Stream("EXTENDED_SYS_STATE", 2.0, False, "landed state"),
+    Stream("SYS_STATUS", 1.0, False, "battery, for the view"),
+    Stream("ATTITUDE", 10.0, False, "for the view"),
+    Stream("SERVO_OUTPUT_RAW", 2.0, False, "rotor outputs, for the view"),
+    Stream("NAMED_VALUE_FLOAT", 5.0, False, "gas readings (--sensor vehicle); a Lua "
+           "script sends them unasked"),
+)  # fmt: skip
+
+
+def streams_for(sensor: str) -> tuple[Stream, ...]:
+    """The streams to ask for with ``--sensor`` ``sensor``: no gas stream for "model"."""
+    return tuple(s for s in STREAMS if sensor == "vehicle" or s.name != "NAMED_VALUE_FLOAT")
 
 
 class CommandFailed(Exception):
@@ -55,6 +95,8 @@ class VehicleState:
     """The latest of everything a vehicle reported; times are its own sim seconds."""
 
     mode: int = -1
+    autopilot: int | None = None  # HEARTBEAT.autopilot (MAV_AUTOPILOT)
+    capabilities: int | None = None  # AUTOPILOT_VERSION.capabilities, once received
     armed: bool = False
     system_status: int = 0
     landed_state: int = 0
@@ -82,6 +124,7 @@ class VehicleLink:
     encoder : the GCS's MAVLink codec (sysid 255), shared by all vehicles.
     clock : sim time.
     mission_origin : the mission frame's (lat, lon, alt).
+    gas_name : the NAMED_VALUE_FLOAT name that carries gas readings (--sensor vehicle).
     """
 
     def __init__(
@@ -92,6 +135,7 @@ class VehicleLink:
         encoder: Any,
         clock: MissionClock,
         mission_origin: tuple[float, float, float],
+        gas_name: str = DEFAULT_GAS_NAME,
     ) -> None:
         self.sysid = sysid
         self.transport = transport
@@ -102,13 +146,21 @@ class VehicleLink:
         self.state = VehicleState()
         self.offset_ned = (0.0, 0.0, 0.0)  # mission = local + offset
         self.samples: deque[GasSample] = deque()
-        self.statustexts: deque[str] = deque(maxlen=50)
+        self.statustexts: deque[tuple[int, str]] = deque(maxlen=50)  # (number, text)
+        self._texts_seen = 0  # STATUSTEXTs received so far (numbers them)
+        self.gas_name = gas_name
+        self.gas_readings = 0  # NAMED_VALUE_FLOATs named gas_name received
         self._acks: dict[int, asyncio.Future] = {}
         self._params: dict[str, asyncio.Future] = {}
         self._origin_seen = asyncio.Event()
+        self._version_seen = asyncio.Event()
         self.sensor_model = None  # a plume: sample it at reported positions (--sensor model)
         self._model_next_t = 0.0
         self.sensor_rate_hz = 5.0
+        # link budget (gcs/link_budget.py, set by budget_vehicles at configure): planned
+        # stream rates, and the pacing of targets; None on links without a budget
+        self.budget: BudgetPlan | None = None
+        self.pacer: TargetPacer | None = None
 
     # -- receiving ---------------------------------------------------------------------------
     def handle(self, msg: Any) -> None:
@@ -119,6 +171,7 @@ class VehicleLink:
             if msg.type == mav.MAV_TYPE_GCS:
                 return
             st.mode = msg.custom_mode
+            st.autopilot = msg.autopilot
             st.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             st.system_status = msg.system_status
             st.heartbeat_wall = self.clock.wall()
@@ -134,8 +187,9 @@ class VehicleLink:
             st.attitude_rpy = (msg.roll, msg.pitch, msg.yaw)
             st.attitude_t = msg.time_boot_ms / 1000.0
         elif kind == "NAMED_VALUE_FLOAT":
-            name = msg.name.decode() if isinstance(msg.name, bytes) else msg.name
-            if name.rstrip("\x00") == "PLUME" and self.sensor_model is None:
+            name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else msg.name
+            if name.rstrip("\x00") == self.gas_name and self.sensor_model is None:
+                self.gas_readings += 1
                 self._add_sample(msg.time_boot_ms / 1000.0, float(msg.value))
         elif kind == "EXTENDED_SYS_STATE":
             st.landed_state = msg.landed_state
@@ -156,10 +210,18 @@ class VehicleLink:
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
             fut = self._params.get(name)
             if fut is not None and not fut.done():
-                fut.set_result(float(msg.param_value))
+                try:
+                    bytewise = encodes_bytewise(st.capabilities, st.autopilot)
+                    fut.set_result(param_value_as_float(msg, bytewise))
+                except ValueError as exc:
+                    fut.set_exception(CommandFailed(f"vehicle {self.sysid}: {name}: {exc}"))
+        elif kind == "AUTOPILOT_VERSION":
+            st.capabilities = msg.capabilities
+            self._version_seen.set()
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-            self.statustexts.append(text.rstrip("\x00"))
+            self._texts_seen += 1
+            self.statustexts.append((self._texts_seen, text.rstrip("\x00")))
 
     def _add_sample(self, t: float, value: float) -> None:
         """A reading at vehicle time ``t``: placed where the vehicle was then (its last
@@ -215,25 +277,118 @@ class VehicleLink:
                 self._acks.pop(command, None)
         raise CommandFailed(f"vehicle {self.sysid}: no COMMAND_ACK for command {command}")
 
+    def reason(self, since: int, result: int) -> str:
+        """Why a command sent when ``since`` STATUSTEXTs had arrived got ``result``: the
+        latest STATUSTEXT since then (ArduPilot sends it just before the ACK), else the
+        MAV_RESULT's name."""
+        fresh = [text for number, text in self.statustexts if number > since]
+        if fresh:
+            return fresh[-1]
+        entry = mav.enums["MAV_RESULT"].get(result)
+        return entry.name if entry is not None else f"result {result}"
+
+    async def command_result(self, command: int, *params: float) -> tuple[int, str]:
+        """:meth:`command`, and the vehicle's reason for its answer (see :meth:`reason`)."""
+        since = self._texts_seen
+        result = await self.command(command, *params)
+        if result != mav.MAV_RESULT_ACCEPTED and self._texts_seen == since:
+            await asyncio.sleep(REASON_GRACE_WALL_S)  # a STATUSTEXT queued behind the ACK
+        return result, self.reason(since, result)
+
     async def command_ok(self, command: int, *params: float, what: str) -> None:
         """A command that must be ACCEPTED; raises CommandFailed with the vehicle's reason."""
-        result = await self.command(command, *params)
+        result, reason = await self.command_result(command, *params)
         if result != mav.MAV_RESULT_ACCEPTED:
-            reason = self.statustexts[-1] if self.statustexts else f"result {result}"
             raise CommandFailed(f"vehicle {self.sysid}: {what} refused: {reason}")
 
-    async def request_streams(self, rates_hz: dict[str, float] = STREAMS_HZ) -> None:
-        """Ask for every stream the mission needs (a real ArduCopter streams nothing until
-        asked), and for the vehicle's origin."""
-        for name, hz in rates_hz.items():
-            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
-            await self.command_ok(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz,
-                                  what=f"stream {name}")  # fmt: skip
-        await self.command_ok(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-                              what="origin request")  # fmt: skip
-        await asyncio.wait_for(self._origin_seen.wait(), 5.0)
+    async def request_streams(self, streams: tuple[Stream, ...], warn: Warn) -> None:
+        """Ask for each stream at its rate (a real ArduCopter streams nothing until asked).
+
+        Every stream is asked for; then the needed ones refused or unanswered raise
+        CommandFailed naming the vehicle, each stream and the vehicle's reason. An optional
+        one refused is reported through ``warn`` (naming vehicle, stream and reason)."""
+        if self.budget is not None:
+            streams = self._budgeted(streams)
+        refused = []
+        for stream in streams:
+            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{stream.name}")
+            try:
+                result, reason = await self.command_result(
+                    mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    msg_id,
+                    1e6 / stream.rate_hz if stream.rate_hz > 0 else -1,  # -1: off
+                )
+            except CommandFailed as exc:
+                result, reason = None, str(exc)
+            if result == mav.MAV_RESULT_ACCEPTED:
+                continue
+            if stream.rate_hz <= 0:  # asked to stop a stream the vehicle does not have: fine
+                log.debug("vehicle %d: %s off refused: %s", self.sysid, stream.name, reason)
+                continue
+            if stream.needed:
+                refused.append(f"stream {stream.name} refused: {reason}")
+            else:
+                warn(f"vehicle {self.sysid}: optional stream {stream.name} ({stream.why}) "
+                     f"refused: {reason}")  # fmt: skip
+        if refused:
+            raise CommandFailed(f"vehicle {self.sysid}: " + "; ".join(refused))
+
+    def _budgeted(self, streams: tuple[Stream, ...]) -> tuple[Stream, ...]:
+        """Link budget: the streams at the plan's rates (0: turned off, with the streams the
+        plan quiets), after one REQUEST_DATA_STREAM(ALL, stop) that silences the vehicle's
+        default streams, as ArduPilot's stream groups take it."""
+        self.send(mav.MAVLink_request_data_stream_message(
+            self.sysid, 1, mav.MAV_DATA_STREAM_ALL, 0, 0))  # fmt: skip
+        known = {s.name: s for s in streams}
+        return tuple(
+            replace(known[name], rate_hz=hz) if name in known
+            else Stream(name, hz, False, "not asked for; off on a budget")
+            for name, hz in self.budget.rates_hz.items()
+        )  # fmt: skip
+
+    async def request_origin(self, timeout_sim_s: float = ORIGIN_TIMEOUT_SIM_S) -> None:
+        """Get the vehicle's GPS_GLOBAL_ORIGIN (REQUEST_MESSAGE, asked again every
+        ORIGIN_RETRY_SIM_S: ArduCopter accepts the request but sends nothing until its EKF
+        origin is set). Raises CommandFailed with the last reason after ``timeout_sim_s``."""
+        deadline = self.clock.now() + timeout_sim_s
+        why = "no answer"
+        while not self._origin_seen.is_set():
+            if self.clock.now() > deadline:
+                raise CommandFailed(
+                    f"vehicle {self.sysid}: no GPS_GLOBAL_ORIGIN within {timeout_sim_s:.0f} "
+                    f"sim s (origin not set; {why})"
+                )
+            try:
+                result, reason = await self.command_result(
+                    mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+                )
+                why = "request accepted" if result == mav.MAV_RESULT_ACCEPTED else reason
+            except CommandFailed:
+                why = "request not acknowledged"
+            wait_wall_s = ORIGIN_RETRY_SIM_S / self.clock.speedup
+            try:
+                await asyncio.wait_for(self._origin_seen.wait(), wait_wall_s)
+            except TimeoutError:
+                continue
+
+    async def request_version(self) -> None:
+        """Ask once for AUTOPILOT_VERSION (its capabilities say how parameters are
+        encoded) and wait briefly; optional: a vehicle that does not answer is read by
+        its heartbeat's autopilot type instead."""
+        try:
+            result = await self.command(
+                mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, retries=1
+            )
+        except CommandFailed:
+            return
+        if result == mav.MAV_RESULT_ACCEPTED:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._version_seen.wait(), VERSION_WAIT_WALL_S)
 
     async def read_param(self, name: str, timeout_wall_s: float = 2.0) -> float:
+        """A parameter's value as a float, whatever its type and the vehicle's encoding
+        (see gcs/param_codec.py); raises CommandFailed when it is never answered (a stock
+        autopilot ignores names it does not have)."""
         fut = asyncio.get_running_loop().create_future()
         self._params[name] = fut
         try:
@@ -251,18 +406,20 @@ class VehicleLink:
         await self.command_ok(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                               mode, what=f"mode {mode}")  # fmt: skip
 
-    async def arm(self, timeout_sim_s: float = 120.0, log=None) -> None:
-        """Arm, retrying with back-off while the vehicle says "PreArm: ..." (a real
-        ArduCopter refuses for tens of seconds after boot until its EKF is ready)."""
+    async def arm(self, timeout_sim_s: float, log: Warn | None = None) -> None:
+        """Arm, retrying with back-off (1, 2, 4, 8, 8 ... sim s) while the vehicle refuses
+        (a real ArduCopter refuses for tens of seconds after boot until its EKF is ready);
+        ``log`` hears each refusal. Raises CommandFailed with the vehicle's last reason
+        once ``timeout_sim_s`` have passed."""
         deadline = self.clock.now() + timeout_sim_s
         wait = 1.0
         while True:
-            result = await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            result, reason = await self.command_result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             if result == mav.MAV_RESULT_ACCEPTED:
                 return
-            reason = self.statustexts[-1] if self.statustexts else f"result {result}"
             if self.clock.now() > deadline:
-                raise CommandFailed(f"vehicle {self.sysid}: arming refused: {reason}")
+                raise CommandFailed(f"vehicle {self.sysid}: not armed within "
+                                    f"{timeout_sim_s:.0f} sim s: {reason}")  # fmt: skip
             if log:
                 log(f"vehicle {self.sysid}: not armed yet ({reason}); retry in {wait:.0f} s")
             await self.clock.sleep(wait)
@@ -276,6 +433,9 @@ class VehicleLink:
         """Fly to a mission-frame position (SET_POSITION_TARGET_LOCAL_NED, fire and forget;
         the vehicle echoes it)."""
         local = [p - o for p, o in zip(position_ned, self.offset_ned, strict=True)]
+        target = (*local, yaw_rad or 0.0)
+        if self.pacer is not None and not self.pacer.due(self.clock.now(), target):
+            return  # link budget: paced (see gcs/link_budget.py TargetPacer)
         mask = 0b100111111000 if yaw_rad is not None else 0b110111111000
         self.send(mav.MAVLink_set_position_target_local_ned_message(
             int(self.clock.now() * 1000) & 0xFFFFFFFF, self.sysid, 1, mav.MAV_FRAME_LOCAL_NED,

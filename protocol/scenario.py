@@ -20,6 +20,7 @@ from typing import Any
 __all__ = [
     "ConvergenceSection",
     "FleetSection",
+    "LinkSection",
     "MissionSection",
     "OriginSection",
     "PlumeSection",
@@ -239,6 +240,27 @@ class MissionSection:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkSection:
+    """The telemetry link the GCS sizes its stream requests to (gcs/link_budget.py).
+
+    ``baud``: the bit rate every vehicle link carries (e.g. 57600 for a SiK radio); vehicles
+    that share one link share it. Unset: no budget, except for a ``serial:DEVICE:BAUD``
+    vehicle URL, whose own baud applies. ``headroom``: the fraction of the link kept free
+    for commands and acknowledgements."""
+
+    baud: int | None = None
+    headroom: float = 0.25
+
+    def check(self) -> dict[str, str]:
+        problems = {}
+        if self.baud is not None and not 1200 <= self.baud <= 12_000_000:
+            problems["baud"] = "must lie in [1200, 12000000] bits per second"
+        if not 0.0 <= self.headroom < 1.0:
+            problems["headroom"] = "must lie in [0, 1)"
+        return problems
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
     """A whole scenario; ``source`` is the file it came from (or ``paper``)."""
 
@@ -250,6 +272,7 @@ class Scenario:
     pso: PsoSection = field(default_factory=PsoSection)
     convergence: ConvergenceSection = field(default_factory=ConvergenceSection)
     mission: MissionSection = field(default_factory=MissionSection)
+    link: LinkSection = field(default_factory=LinkSection)
     source: str = "<defaults>"
 
 
@@ -262,6 +285,7 @@ _SECTIONS: dict[str, type] = {
     "pso": PsoSection,
     "convergence": ConvergenceSection,
     "mission": MissionSection,
+    "link": LinkSection,
 }
 
 

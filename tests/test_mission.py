@@ -80,7 +80,8 @@ def test_ctrl_c_stops_every_process_it_started(tmp_path):
         proc.wait(timeout=60)
     finally:
         stop_process(proc)
-    assert proc.returncode != 0
+    assert proc.returncode == 1  # a failed mission: summary.json says why
+    assert json.loads((out / "summary.json").read_text())["failure"] == "interrupted (SIGINT)"
     time.sleep(0.5)
     assert sitl_pids_for(out) == []
     # what was recorded is all there: the readings in samples.csv and in recording.rrd
