@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
+import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+from gcs.child_process import die_with_parent as die_with_parent_process
 from gcs.launcher import free_udp_ports
 from protocol.mavlink import mavlink as mav
 
@@ -60,7 +64,12 @@ def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
 class SitlProcess:
     """A ``python -m sitl`` child process; always terminated by ``close``."""
 
-    def __init__(self, tmp: Path, sysid: int = 1, speedup: float = 5.0, extra=(), port=None):
+    def __init__(
+        self, tmp: Path, sysid: int = 1, speedup: float = 5.0, extra=(), port=None,
+        die_with_parent: bool = False,
+    ):  # fmt: skip
+        """``die_with_parent``: the child gets SIGTERM if the test process dies without
+        cleaning up (e.g. a native library aborts it); create it from the main thread then."""
         self.port = port or free_udp_port()
         self.params = tmp / f"params-{sysid}.json"
         self.log = tmp / f"sitl-{sysid}.log"
@@ -80,7 +89,10 @@ class SitlProcess:
             *extra,
         ]
         self._log_file = self.log.open("w")
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=self._log_file, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=self._log_file, stderr=subprocess.STDOUT,
+            preexec_fn=die_with_parent_process if die_with_parent else None,
+        )  # fmt: skip
 
     def close(self) -> int | None:
         stop_process(self.proc)
@@ -207,3 +219,76 @@ def sitl_and_gcs(tmp: Path, **kwargs) -> Iterator[tuple[SitlProcess, Gcs]]:
     finally:
         gcs.close()
         sitl.close()
+
+
+TWO_DRONES = """
+[fleet]
+start_ned = [[1.0, 20.0, -25.0], [1.0, -15.0, -12.0]]
+[search]
+min_ned = [1.0, -40.0, -50.0]
+max_ned = [1.0, 40.0, -5.0]
+[pso]
+max_iterations = 150
+"""
+"""A small two-drone scenario (a 80 m x 45 m search plane) for end-to-end tests."""
+
+
+def spawn_args(scenario: Path, n: int) -> list[str]:
+    """``--spawn`` options putting ``n`` vehicles on the ground below the scenario's starts."""
+    from gcs.starts import start_positions
+    from protocol.scenario import load_scenario
+
+    starts = start_positions(load_scenario(str(scenario)), n, 0)
+    return [f"--spawn={s[0]},{s[1]},0" for s in starts]
+
+
+class MavproxyConsole:
+    """MAVProxy 1.8.75 (installed by the README's test command) on one vehicle, driven
+    through its console as a person types: ``say`` a command, ``expect`` a line."""
+
+    def __init__(self, port: int, state_dir: Path, modules: str) -> None:
+        mavproxy = shutil.which("mavproxy.py")
+        assert mavproxy, "MAVProxy is part of the test install (see README)"
+        self.proc = subprocess.Popen(
+            [mavproxy, f"--master=udpout:127.0.0.1:{port}", "--nodtr",
+             f"--default-modules={modules}", f"--state-basedir={state_dir}"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line)
+
+    def expect(self, needle: str, timeout: float = 30.0) -> str:
+        """The next console line holding ``needle`` (AssertionError with all it said)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            if needle in line:
+                return line
+        raise AssertionError(f"MAVProxy never said {needle!r}; it said:\n{''.join(self.seen)}")
+
+    def say(self, command: str) -> None:
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def arm(self, timeout: float = 30.0) -> str:
+        """``arm throttle`` until accepted (the position estimate needs a few sim seconds
+        after boot); returns the last answer."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self.say("arm throttle")
+            line = self.expect("COMPONENT_ARM_DISARM")
+            if "ACCEPTED" in line or time.monotonic() > deadline:
+                return line
+            time.sleep(1.0)
+
+    def close(self) -> None:
+        stop_process(self.proc)
