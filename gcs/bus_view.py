@@ -1,7 +1,8 @@
 """``plumefleet view``: the fleet bus turned into the same Rerun stream the GCS makes.
 
 It connects to a ground station's bus (``--zenoh``, retrying until it is there), asks the
-``mission/scenario`` queryable for the scenario so a late start still draws the plume,
+``mission/scenario`` queryable for the scenario, again every second until one answers (a view
+started before the ground station, or late, still draws the plume),
 decodes every message with protocol/bus.py (a malformed one is counted and skipped, never
 fatal), and feeds gcs/rerun_logger.py. It follows one fleet (``--fleet``, else the first
 one heard) and ends after that mission's summary, or on Ctrl-C; ``recording.rrd`` in
@@ -14,8 +15,11 @@ import logging
 import queue
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
+
+import zenoh
 
 from gcs.rerun_output import RerunMode, resolve_mode
 from gcs.zenoh_session import open_session
@@ -36,6 +40,7 @@ class BusFollower:
         self.received = 0
         self.rejected = 0
         self.summary: dict | None = None
+        self.has_scenario = threading.Event()
 
     def on_message(self, key: str, data: bytes) -> None:
         """A zenoh callback: decode and queue (called on zenoh's threads)."""
@@ -50,6 +55,10 @@ class BusFollower:
             self.fleet = msg.fleet
         if msg.fleet != self.fleet or self.summary is not None:
             return
+        if msg.kind == "scenario":
+            if self.has_scenario.is_set():
+                return  # both the queryable and the publisher may bring it
+            self.has_scenario.set()
         self.received += 1
         self.events.put([(msg.kind, msg.payload)])
         if msg.kind == "iteration":
@@ -61,6 +70,21 @@ class BusFollower:
         if msg.kind == "summary":
             self.summary = msg.payload
             self.events.put(None)
+
+
+def _ask_for_scenario(session, follower: BusFollower, every_s: float = 1.0) -> None:
+    """Query ``mission/scenario`` until it is answered (or the mission's summary came):
+    the ground station may not be on the bus yet, or may be busy."""
+    while not follower.has_scenario.is_set() and follower.summary is None:
+        key = key_for(follower.fleet or "*", "scenario")
+        try:
+            for reply in session.get(key, timeout=2.0):
+                if reply.ok is not None:
+                    follower.on_message(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+        except zenoh.ZError as exc:  # the session closed at the end of the view
+            log.debug("scenario query failed: %s", exc)
+            return
+        follower.has_scenario.wait(every_s)
 
 
 def _number(value: object, spec: str) -> str:
@@ -80,10 +104,8 @@ def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) ->
             subscription_key(fleet),
             lambda s: follower.on_message(str(s.key_expr), s.payload.to_bytes()),
         )
-        scenario_key = key_for(fleet or "*", "scenario")
-        for reply in session.get(scenario_key, timeout=2.0):
-            if reply.ok is not None:
-                follower.on_message(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+        threading.Thread(target=_ask_for_scenario, args=(session, follower), daemon=True,
+                         name="scenario query").start()  # fmt: skip
         out_dir.mkdir(parents=True, exist_ok=True)
         rrd = out_dir / "recording.rrd"
         mode = resolve_mode(rerun)

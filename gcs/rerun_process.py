@@ -2,8 +2,8 @@
 
 The mission's listener collects ``(kind, payload)`` events and every ``BATCH_S`` wall
 seconds writes them, pickled in one length-prefixed frame, to the child's stdin. The pipe is
-non-blocking: what the pipe cannot take at once waits in a buffer for the next write, so the
-PSO loop never waits for the child and there is no extra thread. The child
+non-blocking and enlarged to 1 MiB: what the pipe cannot take at once waits in a buffer for
+the next write, so the PSO loop never waits for the child and there is no extra thread. The child
 (``python -m gcs.rerun_process``) turns them into Rerun data (gcs/rerun_logger.py), writes
 ``recording.rrd`` as it goes, and at the end of its input (the end frame, or end of file when
 the ground station died: what is still in the pipe is logged too) flushes, closes and
@@ -13,6 +13,7 @@ compacts it. It runs at a lower priority (nice 10).
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -37,6 +38,7 @@ log = logging.getLogger("plumefleet.rerun")
 
 _HEADER = struct.Struct("<I")  # frame length; 0 ends the stream
 _MAX_BUFFERED = 64 * 1024 * 1024  # bytes the child may fall behind before we stop feeding it
+_PIPE_BYTES = 1024 * 1024  # Linux's default pipe-max-size: what the kernel holds for the child
 
 
 def log_batches(batches: Iterable[list[tuple[str, dict[str, Any]]]], logger: Any) -> None:
@@ -113,6 +115,10 @@ class RerunProcess:
         assert self.process.stdin is not None
         self._fd = self.process.stdin.fileno()
         os.set_blocking(self._fd, False)
+        # a large pipe: what the kernel holds outlives a killed ground station and is logged,
+        # while what waits in self._out dies with it (the niced child lags on a busy machine)
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
         self._out = bytearray()
         self._batch: list[tuple[str, dict[str, Any]]] = []
         self._batch_wall = time.monotonic()
