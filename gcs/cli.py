@@ -3,7 +3,9 @@
 Sub-commands import their implementation only when run, so ``plumefleet --help`` is fast.
 Exit codes of ``gcs`` and ``run``: 0 the mission converged; 1 it did not, or failed (also
 on Ctrl-C and SIGTERM), with summary.json's ``failure`` saying why and one line
-``plumefleet gcs: mission failed: REASON`` on stderr; 2 bad arguments or files.
+``plumefleet gcs: mission failed: REASON`` on stderr, or when summary.json could not be
+written (one line ``plumefleet gcs: error: summary.json: ...``); 2 bad arguments or files,
+also an ``--out`` that cannot be written (checked before anything starts).
 """
 
 from __future__ import annotations
@@ -199,6 +201,18 @@ def _load(args: argparse.Namespace, prog: str):
         return None
 
 
+def _out_writable(out: Path, prog: str) -> bool:
+    """Whether ``--out`` can be written (made if needed), else False after a one-line error."""
+    from gcs.outputs import OutputError, check_out_dir
+
+    try:
+        check_out_dir(out)
+    except OutputError as exc:
+        fail(prog, exc)
+        return False
+    return True
+
+
 def _configure_logging() -> None:
     import logging
 
@@ -234,7 +248,7 @@ def _run_gcs(args: argparse.Namespace) -> int:
     from gcs.transport import TransportError
 
     scenario = _load(args, "gcs")
-    if scenario is None:
+    if scenario is None or not _out_writable(args.out, "gcs"):
         return EXIT_USAGE
     _configure_logging()
     listening = any(url.startswith("udpin:") for url in args.vehicle)
@@ -259,7 +273,7 @@ def _run_run(args: argparse.Namespace) -> int:
     from gcs.launcher import LaunchError, run_mission
 
     scenario = _load(args, "run")
-    if scenario is None:
+    if scenario is None or not _out_writable(args.out, "run"):
         return EXIT_USAGE
     drones = args.drones if args.drones is not None else len(scenario.fleet.start_ned)
     _configure_logging()
@@ -281,12 +295,14 @@ def _run_run(args: argparse.Namespace) -> int:
 
 
 def _interrupted_summary(scenario, args: argparse.Namespace) -> dict:
-    from gcs.outputs import failure_summary, write_summary
+    from gcs.outputs import OutputError, failure_summary, write_summary
 
     summary = failure_summary("interrupted (before the mission started)", scenario.source,
                               args.sensor)  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_summary(args.out / "summary.json", summary)
+    try:
+        write_summary(args.out / "summary.json", summary)
+    except OutputError as exc:
+        summary["summary_error"] = str(exc)
     return summary
 
 
@@ -301,6 +317,9 @@ def _report(summary: dict, out: Path, command: str) -> int:
           f"wall {summary['wall_time_s']:.0f} s  -> {out / 'summary.json'}")  # fmt: skip
     if summary.get("failure"):
         print(f"plumefleet {command}: mission failed: {summary['failure']}", file=sys.stderr)
+        return 1
+    if summary.get("summary_error"):
+        print(f"plumefleet {command}: error: {summary['summary_error']}", file=sys.stderr)
         return 1
     return 0 if summary["converged"] else 1
 
@@ -332,6 +351,8 @@ def _run_view(args: argparse.Namespace) -> int:
         return fail("view", "--zenoh off: the view reads the bus; name its endpoint or config")
     if args.rerun.kind == "off":
         return fail("view", "--rerun off: the view's only output is Rerun")
+    if not _out_writable(args.out, "view"):
+        return EXIT_USAGE
     _configure_logging()
     try:
         return view(args.zenoh, args.fleet, args.rerun, args.out)

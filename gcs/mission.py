@@ -7,8 +7,9 @@ refused, vehicles lost, no gas readings, Ctrl-C or SIGTERM through :meth:`Missio
 ends the same way: ``failure`` says why in summary.json, which is always written.
 During the search, one PSO iteration runs per ``period_s`` of sim time; between iterations
 the separation guard runs at ``guard_rate_hz`` and sends the (guarded) targets. A vehicle
-that stops heart-beating is dropped from the swarm and rejoins when it comes back; with
-fewer than 2 left the mission fails.
+that stops heart-beating is dropped from the swarm and taken back when it comes back (put
+in GUIDED, re-armed and taken off if it restarted or landed); with fewer than 2 left the
+mission fails.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ import numpy as np
 from gcs.clock import MissionClock
 from gcs.fleet import Fleet
 from gcs.link_budget import budget_vehicles
-from gcs.outputs import ProgressDisplay, SamplesWriter, write_summary
+from gcs.outputs import OutputError, ProgressDisplay, SamplesWriter, write_summary
 from gcs.pso import ParticleSwarm
+from gcs.sensor_health import SensorHealth
 from gcs.separation import SeparationGuard
 from gcs.source_fit import fit_source
 from gcs.starts import start_positions
@@ -42,12 +44,32 @@ __all__ = ["Mission", "MissionFailed"]
 
 log = logging.getLogger("plumefleet.gcs")
 
-LOST_AFTER_SIM_S = 3.0
+HEARTBEAT_PERIOD_SIM_S = 1.0  # a vehicle heart-beats at 1 Hz of its sim time
+# Lost after this many heartbeat periods of silence (sim time): the second missed beat is
+# half a period overdue, so a killed vehicle is marked within 3 periods of its death.
+# There is no wall-time floor: a vehicle wrongly dropped because a busy machine starved it
+# still flies GUIDED and rejoins at the next check. What would make the measure wrong is
+# the GCS itself stalled (its sockets unread), so silence counts only over a window the
+# GCS was awake through (see Mission._check_links).
+LOST_AFTER_HEARTBEATS = 2.5
+# ... but never less than this wall time: at a high --speedup 2.5 periods are a fraction of a
+# wall second, and a busy machine (or a radio bridge starved of CPU) delays heartbeats that
+# long (1.5 s held in the suite with two CPU burners beside it; 1.0 s did not); a drone
+# dropped for that loses its place for nothing. At --speedup 1.6 or less the heartbeat rule
+# alone applies.
 LOST_AFTER_MIN_WALL_S = 1.5
+# The mission fails when fewer than 2 vehicles have been in the swarm for this long (wall
+# s): a busy machine can starve every vehicle process at once for a second or more (seen
+# with six sitl processes and a test run beside them on 2 cores); that drops them all as
+# lost, and they rejoin as soon as they are heard, but it must not end the mission.
+FAIL_AFTER_MIN_WALL_S = 3.0
+TAKE_BACK_RETRY_SIM_S = 10.0  # a take-back that failed is tried again this much later
+POSITION_TIMEOUT_SIM_S = 20.0  # a returning vehicle's first position, once streams are asked
 START_TIMEOUT_SIM_S = 240.0
 LANDING_TIMEOUT_SIM_S = 300.0
 CLIMB_TIMEOUT_SIM_S = 60.0
 ARM_TIMEOUT_SIM_S = 120.0  # ArduCopter refuses arming for ~30 sim s after boot (no position yet)
+NEGATIVE_SIGMAS = 5.0  # a reading below -5 sigma of the sensor's absolute noise is a fault
 GAS_TIMEOUT_SIM_S = 20.0  # --sensor vehicle: sim s after configure for a first gas reading
 
 
@@ -57,14 +79,18 @@ class MissionFailed(Exception):
 
 @dataclass
 class Particle:
-    """One drone's part in the search."""
+    """One drone's part in the search; ``lost_at_s`` / ``rejoined_at_s``: the sim times
+    (GCS clock, s) it was dropped as lost and taken back into the swarm."""
 
     vehicle: VehicleLink
     start_ned: tuple[float, float, float]
     active: bool = True
-    lost: int = 0
     target: np.ndarray = field(default_factory=lambda: np.zeros(3))
     samples: int = 0
+    best_iterations: int = 0  # search iterations it held the swarm's global best
+    lost_at_s: list[float] = field(default_factory=list)
+    rejoined_at_s: list[float] = field(default_factory=list)
+    take_back_after_s: float = -math.inf  # sim time before which no take-back is tried
 
 
 class Mission:
@@ -117,10 +143,14 @@ class Mission:
         self.failure: str | None = None
         self._abort_reason: str | None = None
         self._body: asyncio.Task | None = None
+        self._taking_back: dict[int, asyncio.Task] = {}  # sysid: its _take_back task
+        self._awake_since_wall = -math.inf  # when the search loop last woke on time (wall s)
         self._wall_start = time.monotonic()
         s = scenario
         self.guard = SeparationGuard(s.mission.separation_m, s.search.min_ned, s.search.max_ned)
         self.swarm: ParticleSwarm | None = None
+        self.health: SensorHealth | None = None  # --sensor vehicle: gas sensor verdicts
+        self.sensor_faults: dict[int, dict[str, Any]] = {}  # sysid: its latest sensor fault
 
     # -- events ------------------------------------------------------------------------------
     def emit(self, kind: str, payload: dict[str, Any]) -> None:
@@ -151,7 +181,7 @@ class Mission:
     async def run(self) -> dict[str, Any]:
         """Fly the whole mission; returns the summary (also written to summary.json)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.samples_writer = SamplesWriter(self.out_dir / "samples.csv")
+        self.samples_writer = SamplesWriter(self.out_dir / "samples.csv", on_error=self.event)
         helpers = []
         if self.listeners:
             self.emit("scenario", {"source": self.scenario.source,
@@ -170,14 +200,20 @@ class Mission:
                 raise  # run itself was cancelled, not the mission aborted
             self._fail(self._abort_reason)
         finally:
-            for task in helpers:
+            for task in [*helpers, *self._taking_back.values()]:
                 task.cancel()
             self.samples_writer.flush()
             self.samples_writer.close()
         if self.failure is not None:
             estimate = self._estimate_or_none()
         summary = self._summary(estimate)
-        write_summary(self.out_dir / "summary.json", summary)
+        if self.samples_writer.error is not None:
+            summary["samples_error"] = self.samples_writer.error
+        try:
+            write_summary(self.out_dir / "summary.json", summary)
+        except OutputError as exc:  # returned, not written: the command line reports it
+            self.event(str(exc))
+            summary["summary_error"] = str(exc)
         self.emit("summary", summary)
         self.transition("done" if self.failure is None else "failed")
         return summary
@@ -195,6 +231,7 @@ class Mission:
         await self._take_off()
         await self._go_to_start()
         await self._search()
+        await self._end_take_backs()
         self.transition("source estimate")
         estimate = self._estimate()
         await self._final_action()
@@ -280,18 +317,21 @@ class Mission:
         await self._each("arming", lambda p: p.vehicle.arm(ARM_TIMEOUT_SIM_S, log=self.event))
         self.transition("take off")
 
-        async def take_off(p: Particle) -> None:
-            home_d = p.vehicle.position_ned[2]
-            altitude = max(2.0, home_d - p.start_ned[2])
-            await p.vehicle.takeoff(altitude)
-            end = self.clock.now() + CLIMB_TIMEOUT_SIM_S
-            while p.vehicle.position_ned[2] > p.start_ned[2] + 0.5 * altitude:
-                if self.clock.now() > end:
-                    raise CommandFailed(f"vehicle {p.vehicle.sysid}: take-off did not climb "
-                                        f"within {CLIMB_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip
-                await self.clock.sleep(0.2)
+        await self._each("take-off", lambda p: self._climb(p.vehicle, p.start_ned[2]))
 
-        await self._each("take-off", take_off)
+    async def _climb(self, v: VehicleLink, target_d: float) -> None:
+        """Take ``v`` off from where it stands towards mission-frame down ``target_d`` (m, at
+        least 2 m up) and return once it is half way; CommandFailed if it is refused or
+        has not got there within CLIMB_TIMEOUT_SIM_S."""
+        home_d = v.position_ned[2]
+        altitude = max(2.0, home_d - target_d)
+        await v.takeoff(altitude)
+        end = self.clock.now() + CLIMB_TIMEOUT_SIM_S
+        while v.position_ned[2] > home_d - 0.5 * altitude:
+            if self.clock.now() > end:
+                raise CommandFailed(f"vehicle {v.sysid}: take-off did not climb "
+                                    f"within {CLIMB_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip
+            await self.clock.sleep(0.2)
 
     async def _go_to_start(self) -> None:
         self.transition("go to start positions")
@@ -316,26 +356,131 @@ class Mission:
     def _active(self) -> list[Particle]:
         return [p for p in self.particles if p.active]
 
-    def _check_links(self) -> None:
-        timeout = max(LOST_AFTER_SIM_S / self.clock.speedup, LOST_AFTER_MIN_WALL_S)
+    async def _check_links(self, late_s: float = 0.0) -> None:
+        """:meth:`_judge_links`; while fewer than 2 vehicles are in the swarm the search
+        waits for them (their take-backs go on), MissionFailed when that lasts
+        FAIL_AFTER_MIN_WALL_S (at least the loss window)."""
+        silent = self._judge_links(late_s)
+        window = self._loss_window_wall_s()
+        end = self.clock.wall() + max(FAIL_AFTER_MIN_WALL_S, window)
+        while len(self._active()) < 2:
+            if self.clock.wall() > end:
+                left = len(self._active())
+                why = (f"no heartbeat for {LOST_AFTER_HEARTBEATS:g} heartbeat periods from "
+                       f"vehicle(s) {', '.join(str(s) for s in silent)}")  # fmt: skip
+                raise MissionFailed(f"all vehicles lost: {why}" if left == 0
+                                    else f"fewer than 2 vehicles remain: {why}")  # fmt: skip
+            late_s = await self.clock.sleep(1.0 / self.scenario.mission.guard_rate_hz)
+            silent = self._judge_links(late_s)
+
+    def _loss_window_wall_s(self) -> float:
+        """Wall seconds of silence after which a vehicle is lost: LOST_AFTER_HEARTBEATS
+        heartbeat periods of sim time, at least LOST_AFTER_MIN_WALL_S."""
+        heartbeats_s = LOST_AFTER_HEARTBEATS * HEARTBEAT_PERIOD_SIM_S / self.clock.speedup
+        return max(heartbeats_s, LOST_AFTER_MIN_WALL_S)
+
+    def _judge_links(self, late_s: float) -> list[int]:
+        """Drop every active vehicle silent for LOST_AFTER_HEARTBEATS heartbeat periods (sim
+        time) from the swarm; start taking back (:meth:`_take_back`) every lost one heard
+        again. ``late_s``: how late (wall s) the search loop woke for this check; a GCS that
+        slept through part of the window has not read its sockets, so vehicles are judged
+        only once it has been awake on time for a whole window. Returns the silent ones'
+        system ids."""
+        window = self._loss_window_wall_s()
+        now = self.clock.wall()
+        if late_s > 0.5 * window:
+            self._awake_since_wall = now
+        judged = now - self._awake_since_wall >= window
         lost = []
         for p in self.particles:
             v = p.vehicle
-            flying = v.state.armed and v.state.mode == CopterMode.GUIDED
-            if p.active and not v.alive(timeout):
+            alive = v.alive(window)
+            if not alive:
+                lost.append(v.sysid)
+            if p.active and not alive and judged:
                 p.active = False
-                p.lost += 1
-                self.event(f"vehicle {v.sysid} lost: dropped from the swarm")
-            elif not p.active and p.lost and v.alive(timeout) and flying:
+                p.lost_at_s.append(round(self.clock.now(), 2))
+                silent_s = (now - v.state.heartbeat_wall) * self.clock.speedup
+                self.event(f"vehicle {v.sysid} lost: no heartbeat for {silent_s:.1f} sim s; "
+                           "dropped from the swarm")  # fmt: skip
+            elif (not p.active and p.lost_at_s and alive and v.sysid not in self._taking_back
+                  and self.clock.now() >= p.take_back_after_s):  # fmt: skip
+                self._taking_back[v.sysid] = asyncio.create_task(self._take_back(p))
+        return lost
+
+    async def _take_back(self, p: Particle) -> None:
+        """A lost vehicle heard again rejoins the swarm: at once if it still flies in GUIDED;
+        otherwise (a restarted autopilot on the ground, or one whose GCS failsafe ran LAND or
+        RTL) once it is in GUIDED again and, if it is on the ground, has asked-for streams
+        again (a rebooted autopilot streams nothing until asked), has been re-armed (with the
+        usual back-off) and has taken off towards its target altitude. Runs as a task of its
+        own so the search never waits; a failure is an event, tried again after
+        TAKE_BACK_RETRY_SIM_S."""
+        v = p.vehicle
+        try:
+            st = v.state
+            # disarmed: restarted, or landed by its failsafe (ArduCopter disarms on touchdown);
+            # the landed state is not trusted here, its stream may be off on a budget
+            grounded = not st.armed
+            if grounded or st.mode != CopterMode.GUIDED:
+                self.event(f"vehicle {v.sysid} is back in {_mode_name(st.mode)}, "
+                           f"{'armed' if st.armed else 'disarmed'}"
+                           f"{' on the ground' if grounded else ''}: taking it back")  # fmt: skip
+                if grounded:
+                    await self._fresh_position(v)
+                await v.set_mode(CopterMode.GUIDED)
+                if not v.state.armed:
+                    await v.arm(ARM_TIMEOUT_SIM_S, log=self.event)
+                    self.event(f"vehicle {v.sysid} re-armed")
+                if grounded:
+                    await self._climb(v, float(p.target[2]))
+                    self.event(f"vehicle {v.sysid} taken off")
+                p.target = np.array(v.position_ned, float)  # the next iteration gives it one
+            p.active = True
+            p.rejoined_at_s.append(round(self.clock.now(), 2))
+            self.event(f"vehicle {v.sysid} is back: rejoins the swarm")
+        except CommandFailed as exc:
+            p.take_back_after_s = self.clock.now() + TAKE_BACK_RETRY_SIM_S
+            self.event(f"vehicle {v.sysid} not taken back ({exc}); trying again in "
+                       f"{TAKE_BACK_RETRY_SIM_S:.0f} sim s")  # fmt: skip
+        finally:
+            self._taking_back.pop(v.sysid, None)
+
+    async def _end_take_backs(self) -> None:
+        """The search is over: wait up to FAIL_AFTER_MIN_WALL_S for vehicles lost within
+        that time (a busy machine starves some out) to be heard again, then stop every
+        take-back and bring every lost vehicle heard flying in GUIDED (also one stopped
+        mid-take-off) back for the final action (one in LAND or RTL ends its flight itself)."""
+        recent_s = FAIL_AFTER_MIN_WALL_S * self.clock.speedup
+        end = self.clock.wall() + FAIL_AFTER_MIN_WALL_S
+        while self.clock.wall() < end and any(
+            not p.active and p.lost_at_s and self.clock.now() - p.lost_at_s[-1] < recent_s
+            for p in self.particles
+        ):
+            self._judge_links(await self.clock.sleep(1.0 / self.scenario.mission.guard_rate_hz))
+        for task in self._taking_back.values():
+            task.cancel()
+        window = self._loss_window_wall_s()
+        for p in self.particles:
+            v = p.vehicle
+            flying = v.state.armed and v.state.mode == CopterMode.GUIDED
+            if not p.active and p.lost_at_s and v.alive(window) and flying:
                 p.active = True
-                self.event(f"vehicle {v.sysid} is back: rejoins the swarm")
-            if not v.alive(timeout):
-                lost.append(str(v.sysid))
-        left = len(self._active())
-        if left < 2:
-            why = f"no heartbeat for {timeout:.1f} s from vehicle(s) {', '.join(lost)}"
-            raise MissionFailed(f"all vehicles lost: {why}" if left == 0
-                                else f"fewer than 2 vehicles remain: {why}")  # fmt: skip
+                p.rejoined_at_s.append(round(self.clock.now(), 2))
+                self.event(f"vehicle {v.sysid} is back: rejoins for the final action")
+
+    async def _fresh_position(self, v: VehicleLink) -> None:
+        """Ask a returning vehicle for the mission's streams again and wait until it reports
+        a position (the one held may be from before it went silent); CommandFailed when
+        none comes within POSITION_TIMEOUT_SIM_S."""
+        held_t = v.state.position_t
+        await v.request_streams(streams_for(self.sensor), warn=self.event)
+        end = self.clock.now() + POSITION_TIMEOUT_SIM_S
+        while v.state.position_t == held_t:
+            if self.clock.now() > end:
+                raise CommandFailed(f"vehicle {v.sysid}: no LOCAL_POSITION_NED within "
+                                    f"{POSITION_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip
+            await self.clock.sleep(0.2)
 
     def _guard_tick(self, leader: int | None, guard: SeparationGuard | None = None) -> None:
         """Separation guard (``guard``, default the search box's) at the telemetry rate;
@@ -385,7 +530,11 @@ class Mission:
                                    s.pso.seed + self.seed)  # fmt: skip
         for p in self.particles:
             p.vehicle.drain_samples()
+            p.vehicle.drain_readings()
         sysids = [p.vehicle.sysid for p in self.particles]
+        if self.sensor == "vehicle":  # the model's readings cannot fail
+            allowance = NEGATIVE_SIGMAS * s.sensor.noise_abs
+            self.health = SensorHealth(sysids, negative_allowance=allowance)
         last_pos = self.fleet.positions(sysids)
         guard_dt = 1.0 / s.mission.guard_rate_hz
         next_iteration = self.clock.now() + s.pso.period_s
@@ -395,13 +544,14 @@ class Mission:
                 self._guard_tick(leader)
                 late_s = await self.clock.sleep(min(guard_dt, next_iteration - self.clock.now()))
                 self.tick_late_s.append(late_s)
+                await self._check_links(late_s)
             next_iteration += s.pso.period_s
-            self._check_links()
             self.iteration += 1
             pos = self.fleet.positions(sysids)
             active = np.array([p.active for p in self.particles])
             fitness = np.full(n, -np.inf)
             sample_pos = pos.copy()
+            self._judge_sensors()
             for i, p in enumerate(self.particles):
                 samples = p.vehicle.drain_samples()
                 p.samples += len(samples)
@@ -416,6 +566,8 @@ class Mission:
                             "concentration": [x.concentration for x in samples],
                         },
                     )
+                if self.health is not None and self.health.faulty(p.vehicle.sysid):
+                    continue  # out of the fitness and the source fit; it still flies
                 self.all_samples.extend((p.vehicle.sysid, x) for x in samples)
                 if samples:
                     best = max(samples, key=lambda x: x.concentration)
@@ -427,7 +579,10 @@ class Mission:
             for p, target in zip(self.particles, targets, strict=True):
                 p.target = target
             gbest_pos, gbest_val = self.swarm.gbest
-            leader = self.particles[int(np.argmax(self.swarm.best_val))].vehicle.sysid
+            holder = self.particles[int(np.argmax(self.swarm.best_val))]  # of the global best
+            leader = holder.vehicle.sysid
+            if np.isfinite(gbest_val):
+                holder.best_iterations += 1
             act = pos[active]
             spread = float(np.max(np.linalg.norm(act - gbest_pos, axis=1)))
             self.history.append(gbest_val)
@@ -444,6 +599,26 @@ class Mission:
                 self.transition("converged")
                 return
         self.event(f"no convergence within {s.pso.max_iterations} iterations")
+
+    def _judge_sensors(self) -> None:
+        """--sensor vehicle: judge this period's raw readings (gcs/sensor_health.py); a newly
+        faulty drone's personal best is forgotten (its sensor may have lied before it was
+        caught), each fault and recovery is an event."""
+        if self.health is None:
+            return
+        readings = {p.vehicle.sysid: p.vehicle.drain_readings() for p in self.particles}
+        judged = {p.vehicle.sysid: readings[p.vehicle.sysid] for p in self._active()}  # not lost
+        for sysid, fault in self.health.judge(judged, self.clock.now()):
+            if fault is None:
+                self.sensor_faults[sysid]["recovered_s"] = round(self.clock.now(), 3)
+                self.event(f"vehicle {sysid}: gas sensor recovered: back in the fitness")
+                continue
+            self.sensor_faults[sysid] = {**fault.to_json(), "iteration": self.iteration,
+                                         "recovered_s": None}  # fmt: skip
+            i = next(i for i, p in enumerate(self.particles) if p.vehicle.sysid == sysid)
+            self.swarm.forget(i)
+            self.event(f"vehicle {sysid}: gas sensor fault: {fault.detail}; "
+                       "left out of the fitness, flying on in the swarm")  # fmt: skip
 
     def _converged(self, spread: float, n_active: int) -> bool:
         c = self.scenario.convergence
@@ -582,10 +757,15 @@ class Mission:
         summary["vehicles"] = {
             str(p.vehicle.sysid): {
                 "samples": p.samples,
-                "lost": p.lost,
+                "lost": len(p.lost_at_s),
+                "lost_at_s": p.lost_at_s,
+                "rejoined_at_s": p.rejoined_at_s,
+                "in_swarm": p.active,
                 "final_mode": _mode_name(p.vehicle.state.mode),
                 "armed": p.vehicle.state.armed,
                 "start_ned": list(p.start_ned),
+                "sensor_fault": self.sensor_faults.get(p.vehicle.sysid),
+                "best_iterations": p.best_iterations,
             }
             for p in self.particles
         }

@@ -1,54 +1,153 @@
 """What a mission leaves behind: samples.csv (flushed every iteration), summary.json
-(written atomically), and a progress line per iteration on the terminal."""
+(written atomically), and a progress line per iteration on the terminal.
+
+``--out`` is checked before anything starts (:func:`check_out_dir`). A write that fails in
+flight (a full disk: ENOSPC, EIO) never ends the mission: :class:`SamplesWriter` reports it
+once and writes nothing more; :func:`write_summary` raises :class:`OutputError` for the
+caller to report.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
+import io
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
 from gcs.vehicle_link import GasSample
 
-__all__ = ["ProgressDisplay", "SamplesWriter", "failure_summary", "write_summary"]
+__all__ = [
+    "OutputError",
+    "ProgressDisplay",
+    "SamplesWriter",
+    "check_out_dir",
+    "failure_summary",
+    "write_summary",
+]
+
+
+class OutputError(Exception):
+    """An output directory or file that cannot be written; the message is one line."""
+
+
+def _reason(exc: OSError) -> str:
+    """``disk full`` for ENOSPC, else the system's own words (e.g. "Read-only file system")."""
+    return "disk full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
+
+
+def check_out_dir(path: Path) -> None:
+    """Make ``path`` (and its parents) if needed, write, fsync and remove a probe file in
+    it; raises :class:`OutputError` (one line naming the path and why) when that fails,
+    e.g. ``path`` is a file, lies below one, or is on a read-only or full file system."""
+    probe = path / f".plumefleet-probe-{os.getpid()}"
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"--out {path}: cannot write there: not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with probe.open("wb") as f:
+            f.write(b"probe\n")
+            f.flush()
+            os.fsync(f.fileno())
+        probe.unlink()
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+        raise OutputError(f"--out {path}: cannot write there: {_reason(exc)}") from None
 
 
 class SamplesWriter:
-    """``samples.csv``: t, sysid, n, e, d, concentration (sim s, mission NED m, Q's unit)."""
+    """``samples.csv``: t, sysid, n, e, d, concentration (sim s, mission NED m, Q's unit).
+
+    Rows wait in memory until :meth:`flush` (once per PSO iteration) writes and fsyncs them
+    together, so a killed ground station loses at most one iteration's rows and the file
+    holds only whole rows. The first failed open, write or fsync (a full disk) cuts the file
+    back to its last whole flush and is given to ``on_error`` once as ``samples.csv: REASON;
+    later samples are not written`` (also kept in :attr:`error`); after that the writer only
+    counts."""
 
     COLUMNS = ("t", "sysid", "n", "e", "d", "concentration")
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, on_error: Callable[[str], None] | None = None) -> None:
         self.path = path
-        self._file = path.open("w", newline="")
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(self.COLUMNS)
-        self._file.flush()
         self.rows = 0
+        self.error: str | None = None
+        self._on_error = on_error
+        self._pending = io.StringIO(newline="")
+        self._writer = csv.writer(self._pending)
+        self._size = 0  # bytes on the disk after the last flush that worked
+        self._fd: int | None = None
+        try:
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError as exc:
+            self._failed(exc)
+        self._writer.writerow(self.COLUMNS)
+        self.flush()
 
     def write(self, sysid: int, samples: list[GasSample]) -> None:
+        """Queue one vehicle's samples for the next :meth:`flush`."""
+        self.rows += len(samples)
+        if self._fd is None:
+            return
         for s in samples:
             n, e, d = s.position_ned
             self._writer.writerow(
                 (f"{s.t:.3f}", sysid, f"{n:.4f}", f"{e:.4f}", f"{d:.4f}", f"{s.concentration:.9g}")
             )
-        self.rows += len(samples)
 
     def flush(self) -> None:
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        """Write every queued row and fsync; on failure see the class docstring."""
+        data = self._pending.getvalue().encode()
+        self._pending.seek(0)
+        self._pending.truncate()
+        if self._fd is None or not data:
+            return
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(self._fd, view) :]
+            os.fsync(self._fd)
+        except OSError as exc:
+            self._failed(exc)
+            return
+        self._size += len(data)
 
     def close(self) -> None:
-        self._file.close()
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
+
+    def _failed(self, exc: OSError) -> None:
+        self.error = f"{self.path.name}: {_reason(exc)}; later samples are not written"
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self._size)  # no half row at the end
+            self.close()
+        if self._on_error is not None:
+            self._on_error(self.error)
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
-    """Write ``summary.json`` so that a reader never sees half a file."""
+    """Write ``summary.json`` so that a reader never sees half a file (a temporary file,
+    fsynced, renamed over it); raises :class:`OutputError` when it cannot be written (the
+    old file, if any, is left as it was)."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n", "utf-8")
-    os.replace(tmp, path)
+    try:
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write(json.dumps(summary, indent=2, sort_keys=False) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OutputError(f"{path.name}: cannot write {path}: {_reason(exc)}") from None
 
 
 def failure_summary(failure: str, scenario_source: str, sensor: str) -> dict[str, Any]:

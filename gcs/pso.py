@@ -92,10 +92,18 @@ class ParticleSwarm:
         return self.best_pos[i].copy(), float(self.best_val[i])
 
     def observe(self, positions: np.ndarray, fitness: np.ndarray, active: np.ndarray) -> None:
-        """Update personal bests from this iteration's measurements (Algorithm 1, lines 5-9)."""
+        """Update personal bests from this iteration's measurements (Algorithm 1, lines 5-9).
+        A particle with no finite fitness yet has its personal best where it is (no pull)."""
         better = active & (fitness > self.best_val)
         self.best_val[better] = fitness[better]
         self.best_pos[better] = positions[better]
+        unknown = ~np.isfinite(self.best_val)
+        self.best_pos[unknown] = positions[unknown]
+
+    def forget(self, index: int) -> None:
+        """Drop particle ``index``'s personal best (its sensor was found faulty: what it
+        measured may be false); it is known again from its next finite fitness."""
+        self.best_val[index] = -np.inf
 
     def _adapt_search_radius(self, leader_best: float) -> None:
         if leader_best > self._leader_best:

@@ -192,7 +192,10 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
     try:
         log_batches(batches, RerunLogger(rec, flush_s=0.25 if live else 2.0))
     finally:
-        rec.flush(timeout_sec=10.0)
+        try:
+            rec.flush(timeout_sec=10.0)
+        except RuntimeError as exc:  # its file writer died (a full disk): the file ends there
+            log.warning("%s is incomplete: %s", rrd_path, exc)
         rec.set_sinks()
         compact_recording(rrd_path)
         copy = mode.path if mode.kind == "save" else None

@@ -146,6 +146,7 @@ class VehicleLink:
         self.state = VehicleState()
         self.offset_ned = (0.0, 0.0, 0.0)  # mission = local + offset
         self.samples: deque[GasSample] = deque()
+        self.readings: deque[GasSample] = deque(maxlen=512)  # every reading, NaN included
         self.statustexts: deque[tuple[int, str]] = deque(maxlen=50)  # (number, text)
         self._texts_seen = 0  # STATUSTEXTs received so far (numbers them)
         self.gas_name = gas_name
@@ -179,6 +180,8 @@ class VehicleLink:
             st.position_local = (msg.x, msg.y, msg.z)
             st.velocity_ned = (msg.vx, msg.vy, msg.vz)
             st.position_t = msg.time_boot_ms / 1000.0
+            if st.position_t + 1.0 / self.sensor_rate_hz < self._model_next_t:
+                self._model_next_t = st.position_t  # its clock went back: it rebooted
             if self.sensor_model is not None and st.position_t >= self._model_next_t:
                 self._model_next_t = st.position_t + 1.0 / self.sensor_rate_hz
                 pos = self.position_ned
@@ -227,11 +230,14 @@ class VehicleLink:
         """A reading at vehicle time ``t``: placed where the vehicle was then (its last
         reported position moved on by its velocity)."""
         st = self.state
-        if st.position_local is None or not math.isfinite(value):
+        if st.position_local is None:
             return
         lead = t - st.position_t
         local = tuple(p + v * lead for p, v in zip(st.position_local, st.velocity_ned, strict=True))
         pos = tuple(a + b for a, b in zip(local, self.offset_ned, strict=True))
+        self.readings.append(GasSample(t, pos, value))  # type: ignore[arg-type]
+        if not math.isfinite(value):
+            return  # kept in readings only, for the sensor health check
         self.samples.append(GasSample(t, pos, value))  # type: ignore[arg-type]
         self.state.concentration = value
         self.state.concentration_t = t
@@ -248,9 +254,16 @@ class VehicleLink:
         return self.clock.wall() - self.state.heartbeat_wall <= timeout_wall_s
 
     def drain_samples(self) -> list[GasSample]:
-        """Every reading since the last call."""
+        """Every finite reading since the last call."""
         out = list(self.samples)
         self.samples.clear()
+        return out
+
+    def drain_readings(self) -> list[GasSample]:
+        """Every gas reading since the last call as received, NaN and infinities included
+        (:meth:`drain_samples` gives only the finite ones)."""
+        out = list(self.readings)
+        self.readings.clear()
         return out
 
     # -- sending -----------------------------------------------------------------------------

@@ -281,8 +281,10 @@ class Telemetry:
         )  # fmt: skip
 
     def _build_named_value_float(self):
-        """The gas sensor (only on a vehicle whose profile has one)."""
+        """The gas sensor (only on a vehicle whose profile has one; none while it is silent)."""
         value = self.vehicle.read_gas()
+        if value is None:
+            return None
         return mav.MAVLink_named_value_float_message(self._ms, b"PLUME", value)
 
     def _build_mission_current(self):

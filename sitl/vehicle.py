@@ -117,6 +117,8 @@ class Vehicle:
         self.autopilot.apply_params()
         self.sensor.noise_rel = p["SIM_NOISE_REL"]
         self.sensor.noise_abs = p["SIM_NOISE_ABS"]
+        self.sensor.fault = int(p["SIM_GAS_FAULT"])
+        self.sensor.fault_start_s = p["SIM_GAS_FAULT_T"]
         gusts = (p["SIM_GUST_SIGMA"], p["SIM_GUST_TAU"])
         if gusts != self._gust_settings:  # a new process only when its settings change
             self._gust_settings = gusts
@@ -131,10 +133,11 @@ class Vehicle:
             self._plume_hz = p["SIM_PLUME_HZ"]
             self.telemetry.streams["NAMED_VALUE_FLOAT"].interval_s = 1.0 / self._plume_hz
 
-    def read_gas(self) -> float:
-        """The gas sensor's reading at the vehicle's true position."""
+    def read_gas(self) -> float | None:
+        """The gas sensor's report at the vehicle's true position now (None: a failed sensor
+        that reports nothing; SIM_GAS_FAULT)."""
         s = self.autopilot.sim.plant.state
-        return self.sensor.read(s[0], s[1], s[2])
+        return self.sensor.report(s[0], s[1], s[2], self.autopilot.time_s)
 
     @property
     def link_stats(self) -> dict[str, int]:

@@ -7,6 +7,7 @@ import contextlib
 import os
 import queue
 import shutil
+import socket
 import subprocess
 import sys
 import threading
@@ -292,3 +293,40 @@ class MavproxyConsole:
 
     def close(self) -> None:
         stop_process(self.proc)
+
+
+class UdpRelay:
+    """A loopback UDP relay for one vehicle: a GCS sends to ``port``, the relay forwards to
+    the vehicle's ``target_port`` and the answers back; ``dark = True`` drops everything
+    both ways (a radio drop-out). Runs in a daemon thread until ``close``."""
+
+    def __init__(self, target_port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.target = ("127.0.0.1", target_port)
+        self.dark = False
+        self._peer = None
+        self._stop = threading.Event()
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if addr != self.target:
+                self._peer = addr
+                to = self.target
+            else:
+                to = self._peer
+            if not self.dark and to is not None:
+                self.sock.sendto(data, to)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.sock.close()

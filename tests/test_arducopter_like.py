@@ -61,8 +61,9 @@ def test_every_parameter_carries_its_arducopter_type_and_ints_set_and_read_back(
         gcs.connect()
         params = read_all_params(gcs)
         assert set(ARDUCOPTER_TYPES) <= set(params)
+        ours = {"SIM_GAS_FAULT": INT8}  # our one enum; our other parameters are REAL32
         for name, msg in params.items():
-            assert msg.param_type == ARDUCOPTER_TYPES.get(name, REAL32), name
+            assert msg.param_type == {**ARDUCOPTER_TYPES, **ours}.get(name, REAL32), name
         assert params["SYSID_THISMAV"].param_value == 1.0  # the value cast to float
         assert params["RTL_ALT"].param_value == 1500.0
         # ints set with their own type, with REAL32 (ArduPilot ignores the sent type), and

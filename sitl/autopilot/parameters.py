@@ -100,6 +100,10 @@ PARAMETERS: dict[str, ParamSpec] = {
     "SIM_NOISE_ABS": ParamSpec(0.0, 0.0, 1.0, doc="gas sensor absolute noise, one sigma"),
     "SIM_GUST_SIGMA": ParamSpec(0.0, 0.0, 20.0, doc="random horizontal gust force, N"),
     "SIM_GUST_TAU": ParamSpec(2.0, 0.05, 60.0, doc="gust correlation time, s"),
+    "SIM_GAS_FAULT": ParamSpec(
+        0, 0, 4, INT8, "gas sensor failure: 0 none, 1 silent, 2 NaN, 3 negative, 4 stuck"
+    ),
+    "SIM_GAS_FAULT_T": ParamSpec(0.0, 0.0, 1e6, doc="sim time the gas sensor fails at, s"),
 }
 
 _NOT_PERSISTED = {"SYSID_THISMAV"}

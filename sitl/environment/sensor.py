@@ -1,13 +1,18 @@
-"""The gas sensor: the plume's true concentration plus seeded noise."""
+"""The gas sensor: the plume's true concentration plus seeded noise, and its failures."""
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
 from sitl.environment.plume import GaussianPlume
 
-__all__ = ["GasSensor"]
+__all__ = ["FAULTS", "GasSensor"]
+
+# SIM_GAS_FAULT values: what a failed sensor reports (0: it works)
+FAULTS = {0: "none", 1: "silent", 2: "nan", 3: "negative", 4: "stuck"}
+NEGATIVE_OFFSET = 1.0  # a "negative" fault reports the true value minus this
 
 
 @dataclass(slots=True)
@@ -23,7 +28,10 @@ class GasSensor:
     noise_rel: float = 0.0
     noise_abs: float = 0.0
     seed: int = 0
+    fault: int = 0
+    fault_start_s: float = 0.0
     _rng: random.Random = field(init=False, repr=False)
+    _last: float = field(default=0.0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.noise_rel < 0.0 or self.noise_abs < 0.0:
@@ -38,3 +46,21 @@ class GasSensor:
         if self.noise_abs > 0.0:
             c += self.noise_abs * self._rng.gauss(0.0, 1.0)
         return max(c, 0.0)
+
+    def report(self, n: float, e: float, d: float, time_s: float) -> float | None:
+        """What the sensor reports at sim time ``time_s`` (s): :meth:`read` while it works;
+        from ``fault_start_s`` on, the failure ``fault`` (:data:`FAULTS`) makes it report
+        nothing (None), NaN, the reading minus NEGATIVE_OFFSET, or the last reading it gave
+        before the failure, again and again."""
+        if self.fault not in FAULTS:
+            raise ValueError(f"unknown gas sensor fault {self.fault}")
+        failed = self.fault != 0 and time_s >= self.fault_start_s
+        if failed and FAULTS[self.fault] == "stuck":
+            return self._last
+        value = self.read(n, e, d)
+        if not failed:
+            self._last = value
+            return value
+        return {"silent": None, "nan": math.nan, "negative": value - NEGATIVE_OFFSET}[
+            FAULTS[self.fault]
+        ]
