@@ -196,10 +196,11 @@ def test_every_socket_of_sitl_alone_is_on_loopback(tmp_path):
         sitl.close()
 
 
-def test_the_proc_reader_sees_a_socket_bound_to_every_interface():
-    """The check itself can fail: a socket on 0.0.0.0 in this process is reported."""
+def test_the_proc_reader_sees_a_socket_bound_elsewhere():
+    """The check itself can fail: a socket on another address than 127.0.0.1 in this process
+    is reported (127.0.0.2: still loopback, so nothing leaves this machine)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("0.0.0.0", 0))
+        s.bind(("127.0.0.2", 0))
         port = s.getsockname()[1]
         sockets, _ = inet_sockets(os.getpid())
         mine = [x for x in sockets if x.local[1] == port]
