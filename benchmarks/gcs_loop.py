@@ -38,10 +38,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs.child_process import die_with_parent
 from gcs.launcher import SitlFleet, free_tcp_port
-from gcs.live_outputs import open_live_outputs
-from gcs.rerun_output import RerunMode
+from gcs.live.live_outputs import open_live_outputs
+from gcs.live.rerun_output import RerunMode
 from gcs.runner import fly
-from gcs.starts import start_positions
+from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
 # a consumer of everything on the bus, so that every message is encoded and sent

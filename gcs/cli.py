@@ -118,7 +118,7 @@ def _live_options(p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None
 
 
 def _rerun_mode(text: str):
-    from gcs.rerun_output import RerunModeError, parse_rerun_mode
+    from gcs.live.rerun_output import RerunModeError, parse_rerun_mode
 
     try:
         return parse_rerun_mode(text)
@@ -223,9 +223,9 @@ def _configure_logging() -> None:
 
 def _open_live(args: argparse.Namespace, prog: str):
     """The bus and Rerun outputs the arguments ask for, or None after a one-line error."""
-    from gcs.live_outputs import open_live_outputs
-    from gcs.rerun_output import RerunModeError, viewer_url
-    from gcs.zenoh_session import BusError
+    from gcs.live.live_outputs import open_live_outputs
+    from gcs.live.rerun_output import RerunModeError, viewer_url
+    from gcs.live.zenoh_session import BusError
 
     try:
         live = open_live_outputs(args.rerun, args.zenoh, args.fleet, args.out, args.bus_rate)
@@ -244,8 +244,8 @@ def _open_live(args: argparse.Namespace, prog: str):
 def _run_gcs(args: argparse.Namespace) -> int:
     import asyncio
 
+    from gcs.link.transport import TransportError
     from gcs.runner import fly
-    from gcs.transport import TransportError
 
     scenario = _load(args, "gcs")
     if scenario is None or not _out_writable(args.out, "gcs"):
@@ -343,9 +343,9 @@ def _add_view_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_view(args: argparse.Namespace) -> int:
-    from gcs.bus_view import view
-    from gcs.rerun_output import RerunModeError
-    from gcs.zenoh_session import BusError
+    from gcs.live.bus_view import view
+    from gcs.live.rerun_output import RerunModeError
+    from gcs.live.zenoh_session import BusError
 
     if args.zenoh == "off":
         return fail("view", "--zenoh off: the view reads the bus; name its endpoint or config")
@@ -381,7 +381,7 @@ def _add_screenshot_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_screenshot(args: argparse.Namespace) -> int:
-    from gcs.screenshot import ScreenshotError, ScreenshotInputError, screenshot
+    from gcs.live.screenshot import ScreenshotError, ScreenshotInputError, screenshot
 
     try:
         print(screenshot(args.recording, args.to, args.size, args.at))

@@ -18,7 +18,7 @@ from typing import Any
 
 from gcs.child_process import die_with_parent
 from gcs.runner import fly
-from gcs.starts import start_positions
+from gcs.search.starts import start_positions
 from protocol.scenario import Scenario
 
 __all__ = ["LaunchError", "SitlFleet", "free_tcp_port", "free_udp_ports", "run_mission"]

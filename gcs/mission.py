@@ -26,16 +26,16 @@ from typing import Any
 
 import numpy as np
 
-from gcs.clock import MissionClock
-from gcs.fleet import Fleet
-from gcs.link_budget import budget_vehicles
+from gcs.link.clock import MissionClock
+from gcs.link.fleet import Fleet
+from gcs.link.link_budget import budget_vehicles
+from gcs.link.vehicle_link import CommandFailed, GasSample, VehicleLink, streams_for
 from gcs.outputs import OutputError, ProgressDisplay, SamplesWriter, write_summary
-from gcs.pso import ParticleSwarm
-from gcs.sensor_health import SensorHealth
-from gcs.separation import SeparationGuard
-from gcs.source_fit import fit_source
-from gcs.starts import start_positions
-from gcs.vehicle_link import CommandFailed, GasSample, VehicleLink, streams_for
+from gcs.planners.pso import ParticleSwarm
+from gcs.search.sensor_health import SensorHealth
+from gcs.search.separation import SeparationGuard
+from gcs.search.source_fit import fit_source
+from gcs.search.starts import start_positions
 from protocol.modes import CopterMode
 from protocol.scenario import Scenario, scenario_to_dict
 from sitl.environment import GaussianPlume, plume_from_section
@@ -290,7 +290,7 @@ class Mission:
     async def _configure(self) -> None:
         self.transition("configure")
         streams = streams_for(self.sensor)
-        link = self.scenario.link  # link budget (gcs/link_budget.py): rates sized to the link
+        link = self.scenario.link  # link budget (gcs/link/link_budget.py): rates sized to the link
         for line in budget_vehicles([p.vehicle for p in self.particles], streams,
                                     self.scenario.mission.guard_rate_hz, link.baud,
                                     self.clock.speedup, self.fleet.signing_key is not None,
@@ -601,7 +601,7 @@ class Mission:
         self.event(f"no convergence within {s.pso.max_iterations} iterations")
 
     def _judge_sensors(self) -> None:
-        """--sensor vehicle: judge this period's raw readings (gcs/sensor_health.py); a newly
+        """--sensor vehicle: judge this period's raw readings (gcs/search/sensor_health.py); a newly
         faulty drone's personal best is forgotten (its sensor may have lied before it was
         caught), each fault and recovery is an event."""
         if self.health is None:

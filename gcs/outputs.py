@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.vehicle_link import GasSample
+from gcs.link.vehicle_link import GasSample
 
 __all__ = [
     "OutputError",

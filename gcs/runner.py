@@ -15,10 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from gcs.clock import MissionClock
-from gcs.fleet import Fleet
+from gcs.link.clock import MissionClock
+from gcs.link.fleet import Fleet
+from gcs.link.vehicle_link import DEFAULT_GAS_NAME
 from gcs.mission import Mission
-from gcs.vehicle_link import DEFAULT_GAS_NAME
 from protocol.scenario import Scenario
 
 __all__ = ["fly"]

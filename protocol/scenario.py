@@ -140,7 +140,7 @@ class SensorSection:
 
 @dataclass(frozen=True, slots=True)
 class PsoSection:
-    """Particle swarm settings (Table 4.5 defaults; the planner is :mod:`gcs.pso`).
+    """Particle swarm settings (Table 4.5 defaults; the planner is :mod:`gcs.planners.pso`).
 
     ``inertia_kp`` and ``inertia_kc`` are Table 4.5's undefined k_p and k_c, read as the
     decaying inertia ``a_k = k_p k_c^(k-1)`` of (3.7). ``b1``, ``b2`` are c = [1.5 1.5];
@@ -241,7 +241,7 @@ class MissionSection:
 
 @dataclass(frozen=True, slots=True)
 class LinkSection:
-    """The telemetry link the GCS sizes its stream requests to (gcs/link_budget.py).
+    """The telemetry link the GCS sizes its stream requests to (gcs/link/link_budget.py).
 
     ``baud``: the bit rate every vehicle link carries (e.g. 57600 for a SiK radio); vehicles
     that share one link share it. Unset: no budget, except for a ``serial:DEVICE:BAUD``

@@ -236,7 +236,7 @@ max_iterations = 150
 
 def spawn_args(scenario: Path, n: int) -> list[str]:
     """``--spawn`` options putting ``n`` vehicles on the ground below the scenario's starts."""
-    from gcs.starts import start_positions
+    from gcs.search.starts import start_positions
     from protocol.scenario import load_scenario
 
     starts = start_positions(load_scenario(str(scenario)), n, 0)

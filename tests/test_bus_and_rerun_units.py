@@ -13,15 +13,15 @@ import pytest
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
-from gcs.bus_publisher import BusPublisher
-from gcs.bus_view import BusFollower
 from gcs.launcher import free_tcp_port
-from gcs.plume_slice import colour_ramp, plume_slice
-from gcs.recording_reader import read_recording
-from gcs.rerun_logger import RerunLogger, quaternion_xyzw
-from gcs.rerun_output import RerunModeError, parse_rerun_mode
-from gcs.rerun_process import RerunProcess, log_batches, read_frames
-from gcs.zenoh_session import BusError, bus_config, open_session
+from gcs.live.bus_publisher import BusPublisher
+from gcs.live.bus_view import BusFollower
+from gcs.live.plume_slice import colour_ramp, plume_slice
+from gcs.live.recording_reader import read_recording
+from gcs.live.rerun_logger import RerunLogger, quaternion_xyzw
+from gcs.live.rerun_output import RerunModeError, parse_rerun_mode
+from gcs.live.rerun_process import RerunProcess, log_batches, read_frames
+from gcs.live.zenoh_session import BusError, bus_config, open_session
 from protocol.bus import BusPayloadError, check_fleet_name, decode, encode, key_for
 from protocol.scenario import load_scenario, parse_scenario, scenario_to_dict
 from sitl.environment import plume_from_section
@@ -328,7 +328,7 @@ def test_a_stopped_rerun_child_never_blocks_the_mission_and_loses_nothing(tmp_pa
     import os
     import signal
 
-    from gcs.rerun_output import RerunMode
+    from gcs.live.rerun_output import RerunMode
 
     rrd = tmp_path / "recording.rrd"
     child = RerunProcess(RerunMode("save"), rrd, "unit")

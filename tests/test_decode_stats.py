@@ -4,7 +4,7 @@ import struct
 
 from pymavlink.generator.mavcrc import x25crc
 
-from gcs.transport import Transport
+from gcs.link.transport import Transport
 from protocol.mavlink import mavlink as mav
 from protocol.mavlink import new_codec
 
@@ -99,7 +99,7 @@ def test_a_tcp_link_with_boot_text_counts_it_by_cause_on_a_real_socket():
     written in small pieces; the GCS transport decodes every frame and names the text."""
     import asyncio
 
-    from gcs.transport import open_transport
+    from gcs.link.transport import open_transport
 
     data = b"Init ArduCopter V4.7.0-dev\n\nFree RAM: 131072\n" + _stream() + b"Ready\n" + _stream()
 

@@ -1,4 +1,4 @@
-"""The telemetry budget's arithmetic (gcs/link_budget.py), with numbers worked by hand.
+"""The telemetry budget's arithmetic (gcs/link/link_budget.py), with numbers worked by hand.
 
 MAVLink 2 frame = 10 header + payload + 2 checksum (+ 13 signature): HEARTBEAT 9 -> 21,
 LOCAL_POSITION_NED 28 -> 40, ATTITUDE 28 -> 40, SET_POSITION_TARGET_LOCAL_NED 53 -> 65.
@@ -7,7 +7,7 @@ Per vehicle and vehicle second the load is: streams + 2 heartbeats (42) + target
 
 import pytest
 
-from gcs.link_budget import (
+from gcs.link.link_budget import (
     StreamWish,
     TargetPacer,
     capacity_bytes_per_s,

@@ -15,7 +15,7 @@ import pytest
 from mavclient import ROOT, pids_with_args, run_plumefleet, stop_process
 
 from gcs.launcher import free_tcp_port
-from gcs.recording_reader import read_recording
+from gcs.live.recording_reader import read_recording
 
 HERE = Path(__file__).parent
 VEHICLE_METRICS = ("concentration", "altitude", "roll", "pitch", "yaw", "rotor_speeds")
@@ -250,7 +250,7 @@ def test_a_killed_ground_station_leaves_a_readable_recording(tmp_path):
 
 def logger_pids(out: Path) -> list[int]:
     """PIDs of live Rerun logger children writing under ``out``."""
-    return pids_with_args("gcs.rerun_process", str(out))
+    return pids_with_args("gcs.live.rerun_process", str(out))
 
 
 def test_screenshot_refuses_a_missing_recording_and_a_bad_size(tmp_path):

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet, stop_process
 
-from gcs.recording_reader import read_recording
-from gcs.starts import start_positions
+from gcs.live.recording_reader import read_recording
+from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
 SMALL = """

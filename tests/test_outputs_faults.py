@@ -22,8 +22,8 @@ import pytest
 from mavclient import ROOT, TWO_DRONES, free_udp_port, pids_with_args, stop_process
 
 from gcs.launcher import free_tcp_port
+from gcs.link.vehicle_link import GasSample
 from gcs.outputs import OutputError, SamplesWriter, write_summary
-from gcs.vehicle_link import GasSample
 from protocol.scenario import load_scenario
 
 PLUMEFLEET = [sys.executable, "-m", "gcs.cli"]

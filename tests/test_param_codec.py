@@ -8,9 +8,9 @@ import struct
 import pytest
 from pymavlink.generator.mavcrc import x25crc
 
-from gcs.clock import MissionClock
-from gcs.param_codec import encodes_bytewise, param_value_as_float
-from gcs.vehicle_link import CommandFailed, VehicleLink
+from gcs.link.clock import MissionClock
+from gcs.link.param_codec import encodes_bytewise, param_value_as_float
+from gcs.link.vehicle_link import CommandFailed, VehicleLink
 from protocol.mavlink import mavlink as mav
 from protocol.mavlink import new_codec
 

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from gcs.pso import ParticleSwarm, inertia, morse_repulsion
-from gcs.separation import SeparationGuard
-from gcs.source_fit import fit_source
+from gcs.planners.pso import ParticleSwarm, inertia, morse_repulsion
+from gcs.search.separation import SeparationGuard
+from gcs.search.source_fit import fit_source
 from protocol.scenario import PsoSection
 from sitl.environment import GaussianPlume
 

@@ -1,12 +1,12 @@
-"""gcs/sensor_health.py: each fault kind is caught, a healthy noise-free sensor never is;
+"""gcs/search/sensor_health.py: each fault kind is caught, a healthy noise-free sensor never is;
 and the sitl's failing sensor (SIM_GAS_FAULT) reports what it should."""
 
 import math
 
 import pytest
 
-from gcs.sensor_health import SensorHealth
-from gcs.vehicle_link import GasSample
+from gcs.link.vehicle_link import GasSample
+from gcs.search.sensor_health import SensorHealth
 from sitl.environment import GasSensor, GaussianPlume
 from sitl.environment.sensor import NEGATIVE_OFFSET
 

@@ -10,7 +10,7 @@ import sys
 from mavclient import ROOT, SitlProcess
 
 from gcs.launcher import free_tcp_port
-from gcs.starts import start_positions
+from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
 

@@ -15,7 +15,7 @@ import time
 from mavclient import ROOT, SitlProcess, UdpRelay, stop_process
 
 from gcs.mission import HEARTBEAT_PERIOD_SIM_S
-from gcs.starts import start_positions
+from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
 SPEEDUP = 5.0

@@ -18,10 +18,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
-from gcs.clock import MissionClock
-from gcs.link_budget import BudgetPlan, TargetPacer
-from gcs.param_codec import encodes_bytewise, param_value_as_float
-from gcs.transport import Address, Transport
+from gcs.link.clock import MissionClock
+from gcs.link.link_budget import BudgetPlan, TargetPacer
+from gcs.link.param_codec import encodes_bytewise, param_value_as_float
+from gcs.link.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import gcs_heartbeat
 from protocol.mavlink import mavlink as mav
@@ -158,7 +158,7 @@ class VehicleLink:
         self.sensor_model = None  # a plume: sample it at reported positions (--sensor model)
         self._model_next_t = 0.0
         self.sensor_rate_hz = 5.0
-        # link budget (gcs/link_budget.py, set by budget_vehicles at configure): planned
+        # link budget (gcs/link/link_budget.py, set by budget_vehicles at configure): planned
         # stream rates, and the pacing of targets; None on links without a budget
         self.budget: BudgetPlan | None = None
         self.pacer: TargetPacer | None = None
@@ -400,7 +400,7 @@ class VehicleLink:
 
     async def read_param(self, name: str, timeout_wall_s: float = 2.0) -> float:
         """A parameter's value as a float, whatever its type and the vehicle's encoding
-        (see gcs/param_codec.py); raises CommandFailed when it is never answered (a stock
+        (see gcs/link/param_codec.py); raises CommandFailed when it is never answered (a stock
         autopilot ignores names it does not have)."""
         fut = asyncio.get_running_loop().create_future()
         self._params[name] = fut
@@ -448,7 +448,7 @@ class VehicleLink:
         local = [p - o for p, o in zip(position_ned, self.offset_ned, strict=True)]
         target = (*local, yaw_rad or 0.0)
         if self.pacer is not None and not self.pacer.due(self.clock.now(), target):
-            return  # link budget: paced (see gcs/link_budget.py TargetPacer)
+            return  # link budget: paced (see gcs/link/link_budget.py TargetPacer)
         mask = 0b100111111000 if yaw_rad is not None else 0b110111111000
         self.send(mav.MAVLink_set_position_target_local_ned_message(
             int(self.clock.now() * 1000) & 0xFFFFFFFF, self.sysid, 1, mav.MAV_FRAME_LOCAL_NED,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from gcs.child_process import stop_process_group
 from gcs.launcher import free_tcp_port
-from gcs.rerun_output import viewer_executable, viewer_url, wait_for_port
+from gcs.live.rerun_output import viewer_executable, viewer_url, wait_for_port
 
 __all__ = ["ScreenshotError", "ScreenshotInputError", "last_iteration_time", "screenshot"]
 
@@ -32,7 +32,7 @@ class ScreenshotInputError(ScreenshotError):
 
 def last_iteration_time(rrd: Path) -> float | None:
     """sim_time (s) of the mission's last PSO iteration (its last swarm-spread row)."""
-    from gcs.recording_reader import read_recording
+    from gcs.live.recording_reader import read_recording
 
     times = [r["sim_time"] for r in read_recording(rrd).rows.get("/metrics/swarm/spread", [])]
     return max(times) if times else None

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from gcs.vehicle_link import GasSample
+    from gcs.link.vehicle_link import GasSample
 
 __all__ = ["SensorFault", "SensorHealth"]
 

@@ -4,7 +4,7 @@ It connects to a ground station's bus (``--zenoh``, retrying until it is there),
 ``mission/scenario`` queryable for the scenario, again every second until one answers (a view
 started before the ground station, or late, still draws the plume),
 decodes every message with protocol/bus.py (a malformed one is counted and skipped, never
-fatal), and feeds gcs/rerun_logger.py. It follows one fleet (``--fleet``, else the first
+fatal), and feeds gcs/live/rerun_logger.py. It follows one fleet (``--fleet``, else the first
 one heard) and ends after that mission's summary, or on Ctrl-C; ``recording.rrd`` in
 ``--out`` is complete either way.
 """
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import zenoh
 
-from gcs.rerun_output import RerunMode, resolve_mode
-from gcs.zenoh_session import open_session
+from gcs.live.rerun_output import RerunMode, resolve_mode
+from gcs.live.zenoh_session import open_session
 from protocol.bus import BusPayloadError, decode, key_for, subscription_key
 
 __all__ = ["BusFollower", "view"]
@@ -32,7 +32,7 @@ log = logging.getLogger("plumefleet.view")
 
 class BusFollower:
     """Decodes bus samples of one fleet into ``[(kind, payload)]`` lists on a queue (the
-    form gcs.rerun_process.log_batches takes); a ``None`` follows the summary."""
+    form gcs.live.rerun_process.log_batches takes); a ``None`` follows the summary."""
 
     def __init__(self, fleet: str | None) -> None:
         self.fleet = fleet
@@ -94,8 +94,8 @@ def _number(value: object, spec: str) -> str:
 
 def view(zenoh_spec: str, fleet: str | None, rerun: RerunMode, out_dir: Path) -> int:
     """Follow the bus into Rerun until the mission's summary; returns the exit code.
-    Raises gcs.zenoh_session.BusError or gcs.rerun_output.RerunModeError."""
-    from gcs.rerun_process import record_batches
+    Raises gcs.live.zenoh_session.BusError or gcs.live.rerun_output.RerunModeError."""
+    from gcs.live.rerun_process import record_batches
 
     follower = BusFollower(fleet)
     session = open_session(zenoh_spec, "connect")

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from gcs.plume_slice import colour_ramp, plume_slice
-from gcs.rerun_blueprint import default_blueprint
+from gcs.live.plume_slice import colour_ramp, plume_slice
+from gcs.live.rerun_blueprint import default_blueprint
 from protocol.scenario import ScenarioError, parse_scenario
 
 __all__ = ["RerunLogger", "quaternion_xyzw"]

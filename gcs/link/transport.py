@@ -9,7 +9,7 @@ with the address it came from. Binds to 127.0.0.1 unless the URL names another h
 A frame split across reads decodes whole (the decoder keeps the partial frame). What the
 decoders drop is counted by cause in ``Transport.stats`` and logged at close; bytes outside
 any frame (ArduCopter SITL's boot console text on its TCP port) and messages with ids our
-dialect lacks are told apart there, see gcs/decode_stats.py for what each cause means.
+dialect lacks are told apart there, see gcs/link/decode_stats.py for what each cause means.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from gcs.decode_stats import DecodeStats
+from gcs.link.decode_stats import DecodeStats
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
 
 __all__ = ["Transport", "TransportError", "open_transport"]
@@ -46,7 +46,7 @@ class Transport:
         self.signing_key = signing_key
         self.decoders: dict[Address, Any] = {}
         self.default_peer: Address | None = None
-        self.stats = DecodeStats()  # what the decoders dropped, by cause (gcs/decode_stats.py)
+        self.stats = DecodeStats()  # what the decoders dropped, by cause (gcs/link/decode_stats.py)
         self._udp: asyncio.DatagramTransport | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task | None = None

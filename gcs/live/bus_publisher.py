@@ -32,7 +32,7 @@ class BusPublisher:
 
     Parameters
     ----------
-    session : an open session (gcs.zenoh_session.open_session); closed by :meth:`close`.
+    session : an open session (gcs.live.zenoh_session.open_session); closed by :meth:`close`.
     fleet : the ``<fleet>`` key chunk.
     state_rate_hz : at most this many ``vehicle/<sysid>/state`` messages per vehicle and
         sim second (the mission emits them at its guard rate).

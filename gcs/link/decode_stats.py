@@ -65,7 +65,7 @@ def _cause(reason: str) -> str:
 
 def _meaning(cause: str) -> str:
     return next((text for key, text in _MEANING.items() if cause.startswith(key)),
-                "see gcs/decode_stats.py")  # fmt: skip
+                "see gcs/link/decode_stats.py")  # fmt: skip
 
 
 class DecodeStats:

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from gcs.clock import MissionClock
-from gcs.transport import Address, Transport, open_transport
-from gcs.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
+from gcs.link.clock import MissionClock
+from gcs.link.transport import Address, Transport, open_transport
+from gcs.link.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
 from protocol.mavlink import gcs_heartbeat, new_codec
 from protocol.mavlink import mavlink as mav
 

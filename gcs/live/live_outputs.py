@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.rerun_output import RerunMode, resolve_mode
+from gcs.live.rerun_output import RerunMode, resolve_mode
 
 if TYPE_CHECKING:
-    from gcs.bus_publisher import BusPublisher
+    from gcs.live.bus_publisher import BusPublisher
 
 __all__ = ["LiveOutputs", "open_live_outputs"]
 
@@ -47,19 +47,19 @@ def open_live_outputs(
     state_rate_hz: float = 10.0,
 ) -> LiveOutputs:
     """Open the bus (``zenoh_spec``: off, tcp/HOST:PORT or a config file) and the Rerun
-    logger (``rerun``); raises gcs.zenoh_session.BusError or RerunModeError."""
+    logger (``rerun``); raises gcs.live.zenoh_session.BusError or RerunModeError."""
     outputs = LiveOutputs()
     try:
         if zenoh_spec != "off":
-            from gcs.bus_publisher import BusPublisher
-            from gcs.zenoh_session import open_session
+            from gcs.live.bus_publisher import BusPublisher
+            from gcs.live.zenoh_session import open_session
 
             bus = outputs.bus = BusPublisher(open_session(zenoh_spec, "listen"), fleet,
                                              state_rate_hz)  # fmt: skip
             outputs.listeners.append(bus.listener)
             outputs._closers.append(bus.close)
         if rerun.kind != "off":
-            from gcs.rerun_process import RerunProcess
+            from gcs.live.rerun_process import RerunProcess
 
             out_dir.mkdir(parents=True, exist_ok=True)
             outputs.rrd_path = out_dir / "recording.rrd"

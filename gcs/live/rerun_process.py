@@ -4,7 +4,7 @@ The mission's listener collects ``(kind, payload)`` events and every ``BATCH_S``
 seconds writes them, pickled in one length-prefixed frame, to the child's stdin. The pipe is
 non-blocking and enlarged to 1 MiB: what the pipe cannot take at once waits in a buffer for
 the next write, so the PSO loop never waits for the child and there is no extra thread. The child
-(``python -m gcs.rerun_process``) turns them into Rerun data (gcs/rerun_logger.py), writes
+(``python -m gcs.live.rerun_process``) turns them into Rerun data (gcs/live/rerun_logger.py), writes
 ``recording.rrd`` as it goes, and at the end of its input (the end frame, or end of file when
 the ground station died: what is still in the pipe is logged too) flushes, closes and
 compacts it. It runs at a lower priority (nice 10).
@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from gcs.child_process import stop_process_group
-from gcs.rerun_output import RerunMode, viewer_executable
+from gcs.live.rerun_output import RerunMode, viewer_executable
 
 __all__ = ["RerunProcess", "compact_recording", "log_batches", "read_frames", "record_batches"]
 
@@ -99,7 +99,7 @@ class RerunProcess:
 
     Parameters
     ----------
-    mode : a resolved ``--rerun`` mode (gcs.rerun_output.resolve_mode).
+    mode : a resolved ``--rerun`` mode (gcs.live.rerun_output.resolve_mode).
     rrd_path : the recording file it always writes.
     recording_id : names the recording in the viewer.
     """
@@ -110,7 +110,7 @@ class RerunProcess:
         spec = json.dumps({k: str(v) if isinstance(v, Path) else v
                            for k, v in asdict(mode).items()})  # fmt: skip
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "gcs.rerun_process", spec, str(rrd_path), recording_id],
+            [sys.executable, "-m", "gcs.live.rerun_process", spec, str(rrd_path), recording_id],
             stdin=subprocess.PIPE, preexec_fn=_background_child)  # fmt: skip
         assert self.process.stdin is not None
         self._fd = self.process.stdin.fileno()
@@ -184,8 +184,8 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
     """Log every batch to a recording (``rrd_path`` and the sink ``mode`` names, resolved),
     then close the file, footer and all, and compact it; the file is complete however the
     batches end (also on KeyboardInterrupt or SystemExit, which then propagate)."""
-    from gcs.rerun_logger import RerunLogger
-    from gcs.rerun_output import open_recording
+    from gcs.live.rerun_logger import RerunLogger
+    from gcs.live.rerun_output import open_recording
 
     rec = open_recording(mode, rrd_path, recording_id)
     live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
@@ -204,7 +204,7 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
 
 
 def main(argv: list[str]) -> int:
-    """The child: ``python -m gcs.rerun_process MODE_JSON RRD_PATH RECORDING_ID``, frames
+    """The child: ``python -m gcs.live.rerun_process MODE_JSON RRD_PATH RECORDING_ID``, frames
     on stdin."""
     # it ends when its input does: at the end frame, or at end of file when the ground station
     # died (the pipe still holds what it wrote, and that is logged too); Ctrl-C and SIGTERM

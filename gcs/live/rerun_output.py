@@ -154,7 +154,7 @@ def open_recording(mode: RerunMode, rrd_path: Path, recording_id: str):
     the default blueprint sent."""
     import rerun as rr
 
-    from gcs.rerun_blueprint import default_blueprint
+    from gcs.live.rerun_blueprint import default_blueprint
 
     rec = rr.RecordingStream("plumefleet", recording_id=recording_id)
     sinks: list = [rr.FileSink(str(rrd_path))]
