@@ -84,10 +84,9 @@ def fly_once(scenario_path: Path, drones: int, speedup: float, outputs_on: bool,
         live = open_live_outputs(RerunMode("off"), "off", "bench", out)
     try:
         urls = fleet.start(start_positions(scenario, drones, 0))
-        fleet.check_started()
         cpu0, main0 = _cpu(resource.RUSAGE_SELF), time.thread_time()
-        summary = asyncio.run(fly(scenario, urls, out, speedup, "vehicle", drones, 0,
-                                  listeners=live.listeners))  # fmt: skip
+        flight = fly(scenario, urls, out, speedup, "vehicle", drones, 0, listeners=live.listeners)
+        summary = asyncio.run(fleet.watch_start(flight))
         gcs_cpu = _cpu(resource.RUSAGE_SELF) - cpu0
         main_cpu = time.thread_time() - main0
         bus_cpu = live.bus.thread_cpu_s if live.bus is not None else 0.0

@@ -1,51 +1,129 @@
-"""Plant + controller steps per second for one vehicle on one core.
+"""Plant + controller steps per second for one vehicle on one core, beside RotorPy's.
 
-Flies the thesis' Fig. 4.1 manoeuvre (1 kHz RK4 physics, controller at its default rate)
-and prints one JSON object. ``steps_per_s`` is the headline figure; ``realtime_factor`` is
-the same over 1 kHz. As a baseline in the same process, ``plant_only_steps_per_s`` times the
-plant alone with fixed rotor speeds, so the controller's share is visible.
+The task, the same for both simulators: hovering at 10 m, fly to a point 10 m higher and
+1 m north and east (yaw 0.3 rad) for ``SIM_SECONDS``, physics stepped at 1 kHz with the
+controller's output held between its updates at 500 Hz. Ours: :class:`sitl.simulation.
+Simulation` (RK4 of (2.22), synergetic + PD control). RotorPy 3.0.0 (the ``bench`` extra):
+``Multirotor.step`` (scipy's RK45 over each 1 ms step, the Hummingbird airframe, its defaults)
+and ``SE3Control.update``. The two alternate ``ROUNDS`` times in one process; a round times
+ours ``OURS_REPEATS`` times over (it is that much faster) and RotorPy once. Printed: per-round
+steps/s of each and their ratio, the medians, and the distance each ended from its target (so
+a fast run that flew somewhere else shows). ``plant_only_steps_per_s``: our plant alone with
+fixed rotor speeds, in the same process. Steps/s are per CPU second of this process
+(time.process_time): the time other processes hold the core counts for neither side. One
+JSON object.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import platform
+import statistics
 import time
 
 from sitl.control import Setpoint
 from sitl.dynamics import Plant
 from sitl.simulation import Simulation
 
-SIM_SECONDS = 20.0
+SIM_SECONDS = 5.0
+PHYSICS_HZ = 1000
+CONTROL_EVERY = 2  # physics steps per controller update (500 Hz)
+ROUNDS = 3
+OURS_REPEATS = 10
+START_ALT_M, CLIMB_M, ACROSS_M, YAW_RAD = 10.0, 10.0, 1.0, 0.3
 
 
-def main() -> None:
-    sim = Simulation()
-    setpoint = Setpoint(position_ned=(1.0, 1.0, -20.0), yaw_rad=0.3)
-    steps = round(SIM_SECONDS * sim.physics_rate_hz)
+def ours() -> tuple[float, float]:
+    """Steps/s of our plant + controller on the task, and the final distance to the target."""
+    steps = round(SIM_SECONDS * PHYSICS_HZ)
+    target = (ACROSS_M, ACROSS_M, -(START_ALT_M + CLIMB_M))
+    setpoint = Setpoint(position_ned=target, yaw_rad=YAW_RAD)
+    elapsed = 0.0
+    for _ in range(OURS_REPEATS):
+        sim = Simulation(initial_state=(0.0, 0.0, -START_ALT_M) + (0.0,) * 9)
+        assert sim.physics_rate_hz == PHYSICS_HZ
+        assert round(PHYSICS_HZ / sim.gains.rate_hz) == CONTROL_EVERY
+        t0 = time.process_time()
+        for _ in range(steps):
+            sim.step(setpoint)
+        elapsed += time.process_time() - t0
+    return OURS_REPEATS * steps / elapsed, math.dist(sim.plant.state[:3], target)
+
+
+def rotorpy() -> tuple[float, float]:
+    """Steps/s of RotorPy's Multirotor.step + SE3Control.update on the task (ENU, z up)."""
+    import numpy as np
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from rotorpy.vehicles.hummingbird_params import quad_params
+    from rotorpy.vehicles.multirotor import Multirotor
+
+    hover = math.sqrt(quad_params["mass"] * 9.81 / (4 * quad_params["k_eta"]))
+    state = {
+        "x": np.array([0.0, 0.0, START_ALT_M]),
+        "v": np.zeros(3),
+        "q": np.array([0.0, 0.0, 0.0, 1.0]),
+        "w": np.zeros(3),
+        "wind": np.zeros(3),
+        "rotor_speeds": np.full(4, hover),
+    }
+    vehicle = Multirotor(quad_params, initial_state=state)
+    controller = SE3Control(quad_params)
+    target = np.array([ACROSS_M, ACROSS_M, START_ALT_M + CLIMB_M])
+    flat = {"x": target, "x_dot": np.zeros(3), "x_ddot": np.zeros(3), "x_dddot": np.zeros(3),
+            "x_ddddot": np.zeros(3), "yaw": YAW_RAD, "yaw_dot": 0.0}  # fmt: skip
+    steps = round(SIM_SECONDS * PHYSICS_HZ)
+    dt = 1.0 / PHYSICS_HZ
+    control = None
     t0 = time.process_time()
-    for _ in range(steps):
-        sim.step(setpoint)
-    full = time.process_time() - t0
+    for i in range(steps):
+        if i % CONTROL_EVERY == 0:
+            control = controller.update(i * dt, state, flat)
+        state = vehicle.step(state, control, dt)
+    elapsed = time.process_time() - t0
+    return steps / elapsed, float(np.linalg.norm(state["x"] - target))
 
+
+def plant_only() -> float:
+    """Steps/s of our plant alone, rotor speeds fixed at hover."""
     plant = Plant(state=(0.0, 0.0, -10.0) + (0.0,) * 9)
     w = plant.params.hover_rotor_speed
     command = (w, w, w, w)
+    steps = 20_000
     t0 = time.process_time()
     for _ in range(steps):
         plant.step(1e-3, command)
-    plant_only = time.process_time() - t0
+    return steps / (time.process_time() - t0)
 
+
+def main() -> None:
+    rounds = []
+    for _ in range(ROUNDS):
+        ours_sps, ours_err = ours()
+        theirs_sps, theirs_err = rotorpy()
+        rounds.append(
+            {
+                "ours_steps_per_s": round(ours_sps),
+                "rotorpy_steps_per_s": round(theirs_sps),
+                "ratio": round(ours_sps / theirs_sps, 1),
+                "ours_final_error_m": round(ours_err, 3),
+                "rotorpy_final_error_m": round(theirs_err, 3),
+            }
+        )
+    ours_median = statistics.median(r["ours_steps_per_s"] for r in rounds)
     print(
         json.dumps(
             {
                 "benchmark": "physics",
-                "steps": steps,
-                "controller_rate_hz": sim.gains.rate_hz,
-                "physics_rate_hz": sim.physics_rate_hz,
-                "steps_per_s": round(steps / full),
-                "realtime_factor": round(steps / full / sim.physics_rate_hz, 1),
-                "plant_only_steps_per_s": round(steps / plant_only),
+                "task": f"hover at {START_ALT_M:g} m to {CLIMB_M:g} m higher, {ACROSS_M:g} m N "
+                f"and E, yaw {YAW_RAD:g} rad, {SIM_SECONDS:g} sim s, physics {PHYSICS_HZ} Hz, "
+                f"control {PHYSICS_HZ // CONTROL_EVERY} Hz",
+                "rounds": rounds,
+                "steps_per_s": ours_median,
+                "realtime_factor": round(ours_median / PHYSICS_HZ, 1),
+                "rotorpy_steps_per_s": statistics.median(r["rotorpy_steps_per_s"] for r in rounds),
+                "ratio_median": statistics.median(r["ratio"] for r in rounds),
+                "plant_only_steps_per_s": round(plant_only()),
                 "python": platform.python_version(),
             }
         )

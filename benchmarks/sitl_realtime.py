@@ -1,14 +1,20 @@
 """How fast one sitl process can run, and what one real-time vehicle costs.
 
-1. Highest sustained speedup: a vehicle started with a speedup it cannot reach runs as fast
-   as the machine lets it (it slows sim time instead of skipping physics); we measure sim
-   seconds per wall second over 60 sim seconds from its SYSTEM_TIME messages, with the
-   default telemetry streaming to a pymavlink client that heart-beats as a GCS, while the
-   vehicle hovers in GUIDED (so the flight controller runs).
-2. CPU share at speedup 1, hovering: user + system CPU seconds of the process per wall
-   second over 20 s, read from /proc.
-Baseline in the same command: the bare plant + controller loop (benchmarks/physics.py's
-figure) as a real-time factor, so ``mavlink_overhead`` = 1 - sitl speedup / bare factor.
+1. Highest sustained speedup (``max_sustained_speedup``, median of ``SPEEDUP_RUNS``): a
+   vehicle started with a speedup it cannot reach runs as fast as the machine lets it (it
+   slows sim time instead of skipping physics); sim seconds per wall second over
+   ``SPEEDUP_SIM_S`` sim seconds from its SYSTEM_TIME messages, with the default telemetry
+   streaming to a pymavlink client that heart-beats as a GCS, while the vehicle hovers in
+   GUIDED (so the flight controller runs).
+2. CPU share at speedup 1 (user + system CPU seconds of the process per wall second, from
+   /proc, over ``SHARE_WALL_S``): idle on the ground and hovering, once with only ATTITUDE and
+   LOCAL_POSITION_NED at 10 Hz (every other stream stopped by SET_MESSAGE_INTERVAL -1: what the
+   issue compares with stock ArduCopter SITL) and once with the default streams.
+Both are also given per CPU second of the sitl process (``sim_s_per_cpu_s``): on a busy
+machine the wall figure measures the scheduler. Baseline in the same command: the bare plant +
+controller loop in sim seconds per CPU second, so ``mavlink_overhead`` = 1 - sitl's / bare's.
+Stock ArduCopter is not on this machine; ``arducopter_realtime_cpu_share`` is issue 10's figure
+for it (measured beside ours that day), and ``share_vs_arducopter`` our 10 Hz shares over it.
 Prints one JSON object.
 """
 
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -23,13 +30,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from mavclient import sitl_and_gcs
+from mavclient import Gcs, sitl_and_gcs
 
+from protocol.mavlink import mavlink as mav
 from sitl.control import Setpoint
 from sitl.simulation import Simulation
+from sitl.telemetry import MSG_IDS
+
+SPEEDUP_RUNS = 3
+SPEEDUP_SIM_S = 120.0
+SHARE_WALL_S = 15.0
+ARDUCOPTER_SHARE = 0.093  # issue 10: 0.092-0.094 of a core, idle, 10 Hz position + attitude
+TEN_HZ = ("ATTITUDE", "LOCAL_POSITION_NED")
 
 
-def bare_realtime_factor(sim_seconds: float = 10.0) -> float:
+def bare_realtime_factor(sim_seconds: float = 20.0) -> float:
+    """Sim seconds per CPU second of plant + controller holding a hover, no MAVLink."""
     sim = Simulation(initial_state=(0.0, 0.0, -10.0) + (0.0,) * 9)
     hold = Setpoint.hold((0.0, 0.0, -10.0), 0.0)
     steps = round(sim_seconds * sim.physics_rate_hz)
@@ -44,42 +60,68 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def max_speedup(tmp: Path, sim_seconds: float = 60.0) -> float:
-    with sitl_and_gcs(tmp, sysid=1, speedup=10_000.0) as (_sitl, gcs):
+def max_speedup(tmp: Path, sysid: int) -> tuple[float, float]:
+    """Sim seconds per wall second, and per CPU second of the sitl process (what it would
+    reach on a core of its own: on a busy machine the wall figure is the scheduler's)."""
+    with sitl_and_gcs(tmp, sysid=sysid, speedup=10_000.0) as (sitl, gcs):
         gcs.connect()
         gcs.takeoff(10.0)
         first = gcs.recv("SYSTEM_TIME", 10)
-        t0 = time.monotonic()
+        t0, c0 = time.monotonic(), cpu_seconds(sitl.proc.pid)
         last = first
-        while (last.time_boot_ms - first.time_boot_ms) / 1000.0 < sim_seconds:
+        while (last.time_boot_ms - first.time_boot_ms) / 1000.0 < SPEEDUP_SIM_S:
             last = gcs.recv("SYSTEM_TIME", 10) or last
-        return (last.time_boot_ms - first.time_boot_ms) / 1000.0 / (time.monotonic() - t0)
+        sim_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+        return sim_s / (time.monotonic() - t0), sim_s / (cpu_seconds(sitl.proc.pid) - c0)
 
 
-def realtime_cpu_share(tmp: Path, wall_seconds: float = 20.0) -> float:
-    with sitl_and_gcs(tmp, sysid=2, speedup=1.0) as (sitl, gcs):
+def share(pid: int, gcs: Gcs) -> float:
+    c0, t0 = cpu_seconds(pid), time.monotonic()
+    while time.monotonic() - t0 < SHARE_WALL_S:
+        gcs.recv("HEARTBEAT", 1)
+    return (cpu_seconds(pid) - c0) / (time.monotonic() - t0)
+
+
+def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool) -> dict[str, float]:
+    """CPU share idle on the ground, then hovering at 5 m, at speedup 1."""
+    with sitl_and_gcs(tmp, sysid=sysid, speedup=1.0) as (sitl, gcs):
         gcs.connect()
+        if only_ten_hz:
+            for name, msg_id in MSG_IDS.items():
+                if name != "HEARTBEAT":
+                    interval = 100_000 if name in TEN_HZ else -1
+                    gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval)
+        time.sleep(1.0)
+        idle = share(sitl.proc.pid, gcs)
         gcs.takeoff(5.0)
-        c0, t0 = cpu_seconds(sitl.proc.pid), time.monotonic()
-        while time.monotonic() - t0 < wall_seconds:
-            gcs.recv("HEARTBEAT", 1)
-        return (cpu_seconds(sitl.proc.pid) - c0) / (time.monotonic() - t0)
+        time.sleep(1.0)
+        hover = share(sitl.proc.pid, gcs)
+    return {"idle": round(idle, 4), "hover": round(hover, 4)}
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bare = bare_realtime_factor()
-        speedup = max_speedup(Path(tmp))
-        share = realtime_cpu_share(Path(tmp))
+        runs = [max_speedup(Path(tmp), sysid=1 + i) for i in range(SPEEDUP_RUNS)]
+        ten_hz = realtime_cpu_shares(Path(tmp), sysid=5, only_ten_hz=True)
+        default = realtime_cpu_shares(Path(tmp), sysid=6, only_ten_hz=False)
+    speedup = statistics.median(wall for wall, _cpu in runs)
+    per_cpu = statistics.median(cpu for _wall, cpu in runs)
+    vs_arducopter = {k: round(v / ARDUCOPTER_SHARE, 2) for k, v in ten_hz.items()}
     print(
         json.dumps(
             {
                 "benchmark": "sitl_realtime",
                 "max_sustained_speedup": round(speedup, 1),
-                "realtime_cpu_share": round(share, 3),
-                "vehicles_per_core_at_speedup_1": round(1.0 / share, 1) if share else None,
-                "bare_loop_realtime_factor": round(bare, 1),
-                "mavlink_overhead": round(1.0 - speedup / bare, 3),
+                "speedup_runs": [round(wall, 1) for wall, _cpu in runs],
+                "sim_s_per_cpu_s": round(per_cpu, 1),
+                "bare_loop_sim_s_per_cpu_s": round(bare, 1),
+                "mavlink_overhead": round(1.0 - per_cpu / bare, 3),
+                "realtime_cpu_share_10hz": ten_hz,
+                "realtime_cpu_share_default_streams": default,
+                "arducopter_realtime_cpu_share": ARDUCOPTER_SHARE,
+                "share_vs_arducopter": vs_arducopter,
+                "vehicles_per_core_at_speedup_1": round(1.0 / ten_hz["hover"], 1),
             }
         )
     )

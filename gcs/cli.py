@@ -11,6 +11,8 @@ also an ``--out`` that cannot be written (checked before anything starts).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,7 +25,9 @@ from protocol.cli_args import (
     fail,
     finite_float,
     positive_float,
+    speedup,
 )
+from protocol.scenario import BUILT_IN_SCENARIOS, PLANNER_NAMES, PlannerSection
 
 __all__ = ["build_parser", "main"]
 
@@ -34,7 +38,7 @@ def _add_scenario_parser(sub: argparse._SubParsersAction) -> None:
         help="print a built-in scenario as TOML to copy and edit",
         description="Print a built-in scenario as TOML.",
     )
-    p.add_argument("name", choices=["paper"], help="the built-in scenario")
+    p.add_argument("name", choices=BUILT_IN_SCENARIOS, help="the built-in scenario")
     p.set_defaults(func=_run_scenario)
 
 
@@ -51,10 +55,18 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper", metavar="FILE|paper")
     p.add_argument(
         "--speedup",
-        type=positive_float,
+        type=speedup,
         default=1.0,
-        metavar="K",
-        help="sim seconds per wall second the vehicles run at",
+        metavar="K|max",
+        help="sim seconds per wall second the vehicles run at; with --lockstep the pace "
+        "of the clock, max: as fast as the slowest vehicle allows",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="one clock for the fleet: the ground station grants every vehicle each step "
+        "of sim time over the zenoh bus (--zenoh), so none runs ahead and a run with one "
+        "--seed repeats exactly",
     )
     p.add_argument(
         "--out",
@@ -80,6 +92,13 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
         "vehicle (default PLUME; e.g. what an ArduPilot Lua script sends)",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the PSO and extra start points")
+    p.add_argument(
+        "--planner",
+        choices=PLANNER_NAMES,
+        default=None,
+        help="the search strategy (gcs/planners/; default: the scenario's [planner] name, "
+        f"else {PlannerSection().name})",
+    )
     _live_options(p, zenoh_role="listens on", fleet="default")
     p.add_argument(
         "--bus-rate",
@@ -153,12 +172,12 @@ def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--vehicle",
         action="append",
-        required=True,
+        default=None,
         metavar="URL",
         help="udpout:HOST:PORT (a vehicle listening there), udpin:HOST:PORT "
         "(listen; many vehicles may send here), tcp:HOST:PORT (e.g. ArduCopter SITL's "
         "5760) or serial:DEVICE:BAUD (USB or a telemetry radio; the stream rates are sized "
-        "to BAUD); repeatable",
+        "to BAUD); repeatable; required unless --resume",
     )
     p.add_argument(
         "--vehicles",
@@ -169,7 +188,55 @@ def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
         "scenario's fleet size when listening)",
     )
     _mission_options(p)
-    p.set_defaults(func=_run_gcs)
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key (32 bytes, as the vehicles' --signing-key): sign what the "
+        "ground station sends, refuse unsigned, wrongly signed and replayed frames",
+    )
+    p.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="go on with the mission whose checkpoint.json is in DIR (e.g. after the ground "
+        "station was killed): the same vehicles (taken back into GUIDED, re-armed and taken "
+        "off if their failsafe landed them), scenario and options, the search from its last "
+        "iteration; samples.csv and summary.json stay in DIR",
+    )
+    # options a resumed run takes from its checkpoint: None here tells "not given"
+    p.set_defaults(func=_run_gcs, resume_defaults={k: p.get_default(k) for k in _RESUMED},
+                   **dict.fromkeys(_RESUMED))  # fmt: skip
+
+
+_RESUMED = ("scenario", "speedup", "sensor", "seed", "gas_name", "out")
+
+
+def _resume(args: argparse.Namespace):
+    """--resume DIR: its checkpoint (gcs/checkpoint.py), with the options it fixes put into
+    ``args`` (a differing one given is an error); None after a one-line error."""
+    from gcs.checkpoint import CheckpointError, load_checkpoint
+    from protocol.scenario import ScenarioError, load_scenario
+
+    try:
+        checkpoint = load_checkpoint(args.resume)
+        if args.scenario is not None:
+            checkpoint.check_scenario(load_scenario(args.scenario))
+        for key, value in checkpoint.options.items():
+            given = getattr(args, key)
+            if given is not None and given != value:
+                raise CheckpointError(f"--{key.replace('_', '-')} {given}: the checkpoint's "
+                                      f"mission flies with {value}")  # fmt: skip
+            setattr(args, key, value)
+        if args.out is not None and args.out.resolve() != args.resume.resolve():
+            raise CheckpointError(f"--out {args.out}: a resumed mission writes to {args.resume}")
+    except (CheckpointError, ScenarioError) as exc:
+        fail("gcs", exc)
+        return None
+    args.out = args.resume
+    args.vehicle = args.vehicle or checkpoint.vehicle_urls
+    return checkpoint
 
 
 def _add_run_parser(sub: argparse._SubParsersAction) -> None:
@@ -181,11 +248,17 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--drones",
-        type=bounded_int(2, 64),
+        type=bounded_int(2, 254),  # system ids 1..N; 255 is the ground station's
         default=None,
         metavar="N",
         help="how many drones (default: the scenario's; extras start at seeded "
         "random points in the search volume)",
+    )
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="MAVLink 2 signing: a new key in OUT/signing.key (mode 0600) for the vehicles "
+        "and the ground station, which refuse unsigned, wrongly signed and replayed frames",
     )
     _mission_options(p)
     p.set_defaults(func=_run_run)
@@ -195,10 +268,14 @@ def _load(args: argparse.Namespace, prog: str):
     from protocol.scenario import ScenarioError, load_scenario
 
     try:
-        return load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         fail(prog, exc)
         return None
+    if getattr(args, "planner", None) is not None:  # --planner over [planner] name
+        planner = dataclasses.replace(scenario.planner, name=args.planner)
+        scenario = dataclasses.replace(scenario, planner=planner)
+    return scenario
 
 
 def _out_writable(out: Path, prog: str) -> bool:
@@ -241,25 +318,61 @@ def _open_live(args: argparse.Namespace, prog: str):
     return live
 
 
+def _lockstep_problem(args: argparse.Namespace) -> str | None:
+    """Why ``--lockstep`` / ``--speedup max`` cannot be had as asked (None: fine)."""
+    if not args.lockstep:
+        return "--speedup max needs --lockstep" if math.isinf(args.speedup or 1.0) else None
+    if args.zenoh == "off":
+        return "--lockstep runs its clock over the zenoh bus: give --zenoh tcp/HOST:PORT"
+    if getattr(args, "resume", None) is not None:
+        return "--lockstep cannot resume a checkpoint (its vehicles ran free)"
+    return None
+
+
+def _lockstep_settings(args: argparse.Namespace, live):
+    """The lockstep clock's settings (on the bus's session), or None without --lockstep."""
+    if not args.lockstep:
+        return None
+    from gcs.link.lockstep import LockstepSettings
+
+    return LockstepSettings(live.bus.session, args.fleet, pace=args.speedup)
+
+
 def _run_gcs(args: argparse.Namespace) -> int:
     import asyncio
 
     from gcs.link.transport import TransportError
     from gcs.runner import fly
 
-    scenario = _load(args, "gcs")
+    resume = None
+    if args.resume is not None and (resume := _resume(args)) is None:
+        return EXIT_USAGE
+    for key, value in args.resume_defaults.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    if not args.vehicle:
+        return fail("gcs", "give the vehicles (--vehicle URL, repeatable) or --resume DIR")
+    if problem := _lockstep_problem(args):
+        return fail("gcs", problem)
+    scenario = resume.scenario if resume is not None else _load(args, "gcs")
     if scenario is None or not _out_writable(args.out, "gcs"):
+        return EXIT_USAGE
+    signing_key = _signing_key(args.signing_key)
+    if signing_key is False:
         return EXIT_USAGE
     _configure_logging()
     listening = any(url.startswith("udpin:") for url in args.vehicle)
-    expected = args.vehicles or (len(scenario.fleet.start_ned) if listening else len(args.vehicle))
+    fleet_size = len(resume.data["particles"]) if resume else len(scenario.fleet.start_ned)
+    expected = args.vehicles or (fleet_size if listening or resume else len(args.vehicle))
     live = _open_live(args, "gcs")
     if live is None:
         return EXIT_USAGE
     try:
         summary = asyncio.run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
-                                  expected, args.seed, listeners=live.listeners,
-                                  gas_name=args.gas_name))  # fmt: skip
+                                  expected, args.seed, signing_key=signing_key,
+                                  listeners=live.listeners,
+                                  gas_name=args.gas_name, resume=resume,
+                                  lockstep=_lockstep_settings(args, live)))  # fmt: skip
     except TransportError as exc:
         return fail("gcs", exc)
     except KeyboardInterrupt:  # before the mission's own handlers were in place
@@ -272,18 +385,26 @@ def _run_gcs(args: argparse.Namespace) -> int:
 def _run_run(args: argparse.Namespace) -> int:
     from gcs.launcher import LaunchError, run_mission
 
+    if problem := _lockstep_problem(args):
+        return fail("run", problem)
     scenario = _load(args, "run")
     if scenario is None or not _out_writable(args.out, "run"):
         return EXIT_USAGE
     drones = args.drones if args.drones is not None else len(scenario.fleet.start_ned)
+    key_file = _new_signing_key(args.out) if args.signing else None
+    if key_file is False:
+        return EXIT_USAGE
     _configure_logging()
-    scenario_arg = args.scenario if args.scenario == "paper" else str(Path(args.scenario).resolve())
+    scenario_arg = (args.scenario if args.scenario in BUILT_IN_SCENARIOS
+                    else str(Path(args.scenario).resolve()))  # fmt: skip
     live = _open_live(args, "run")
     if live is None:
         return EXIT_USAGE
     try:
         summary = run_mission(scenario, scenario_arg, drones, args.out, args.speedup, args.seed,
-                              args.sensor, live.listeners, args.gas_name)  # fmt: skip
+                              args.sensor, live.listeners, args.gas_name,
+                              _lockstep_settings(args, live), args.zenoh,
+                              signing_key_file=key_file)  # fmt: skip
     except LaunchError as exc:
         fail("run", exc)
         return 1  # the arguments were fine; the machine could not start a vehicle
@@ -292,6 +413,35 @@ def _run_run(args: argparse.Namespace) -> int:
     finally:
         live.close()
     return _report(summary, args.out, "run")
+
+
+def _signing_key(path: str | None):
+    """``gcs --signing-key FILE``'s key, None without one, False after a one-line error."""
+    from protocol.mavlink import load_signing_key
+
+    if path is None:
+        return None
+    try:
+        return load_signing_key(path)
+    except ValueError as exc:
+        fail("gcs", exc)
+        return False
+
+
+def _new_signing_key(out: Path):
+    """``run --signing``: a new key in OUT/signing.key (mode 0600); its path, or False
+    after a one-line error."""
+    from protocol.signing import create_signing_key
+
+    path = out / "signing.key"
+    try:
+        create_signing_key(path)
+    except OSError as exc:
+        fail("run", f"{path}: cannot write the signing key: {exc.strerror}")
+        return False
+    print(f"-- signing: key in {path} (mode 0600), given to the vehicles and the ground "
+          "station", file=sys.stderr)  # fmt: skip
+    return path.resolve()
 
 
 def _interrupted_summary(scenario, args: argparse.Namespace) -> dict:

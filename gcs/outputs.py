@@ -69,11 +69,18 @@ class SamplesWriter:
     holds only whole rows. The first failed open, write or fsync (a full disk) cuts the file
     back to its last whole flush and is given to ``on_error`` once as ``samples.csv: REASON;
     later samples are not written`` (also kept in :attr:`error`); after that the writer only
-    counts."""
+    counts. ``append_at`` (a resumed mission, gcs/checkpoint.py): keep the file's first
+    ``append_at`` bytes (the header and the rows its checkpoint knows), cut what follows and
+    append after them."""
 
     COLUMNS = ("t", "sysid", "n", "e", "d", "concentration")
 
-    def __init__(self, path: Path, on_error: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        on_error: Callable[[str], None] | None = None,
+        append_at: int | None = None,
+    ) -> None:
         self.path = path
         self.rows = 0
         self.error: str | None = None
@@ -83,11 +90,23 @@ class SamplesWriter:
         self._size = 0  # bytes on the disk after the last flush that worked
         self._fd: int | None = None
         try:
-            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            if append_at is None:
+                self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            else:
+                self._size = append_at  # also what a failure below cuts back to
+                self._fd = os.open(path, os.O_WRONLY)
+                os.ftruncate(self._fd, append_at)
+                os.lseek(self._fd, append_at, os.SEEK_SET)
         except OSError as exc:
             self._failed(exc)
-        self._writer.writerow(self.COLUMNS)
+        if append_at is None:
+            self._writer.writerow(self.COLUMNS)
         self.flush()
+
+    @property
+    def bytes_written(self) -> int:
+        """The file's size after the last flush that worked (bytes)."""
+        return self._size
 
     def write(self, sysid: int, samples: list[GasSample]) -> None:
         """Queue one vehicle's samples for the next :meth:`flush`."""

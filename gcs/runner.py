@@ -15,8 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from gcs.link.clock import MissionClock
+from gcs.checkpoint import Checkpoint
+from gcs.link.clock import LockstepClock, MissionClock
 from gcs.link.fleet import Fleet
+from gcs.link.lockstep import LockstepAuthority, LockstepSettings
 from gcs.link.vehicle_link import DEFAULT_GAS_NAME
 from gcs.mission import Mission
 from protocol.scenario import Scenario
@@ -39,20 +41,34 @@ async def fly(
     signing_key: bytes | None = None,
     listeners: list | None = None,
     gas_name: str = DEFAULT_GAS_NAME,
+    resume: Checkpoint | None = None,
+    lockstep: LockstepSettings | None = None,
 ) -> dict[str, Any]:
     """Open the vehicles, fly the scenario, close everything; returns the summary.
+    ``resume``: go on from this checkpoint (gcs/checkpoint.py; its clock continues).
+    ``lockstep``: run the fleet's lockstep clock (gcs/link/lockstep.py) instead of reading
+    sim time from free-running vehicles.
 
     Raises TransportError (before anything flies) for a URL that cannot be opened."""
-    clock = MissionClock(speedup)
+    if resume is not None:
+        clock = resume.clock()
+    else:
+        clock = LockstepClock() if lockstep is not None else MissionClock(speedup)
     origin = (scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
     fleet = Fleet(clock, origin, signing_key, gas_name=gas_name)
     mission = Mission(scenario, fleet, clock, out_dir, sensor, expected, seed,
-                      listeners=listeners)  # fmt: skip
+                      listeners=listeners, resume=resume)  # fmt: skip
+    authority = None
     with _interrupts_abort(mission):
         await fleet.open(urls)
+        if lockstep is not None and isinstance(clock, LockstepClock):
+            authority = LockstepAuthority(lockstep, clock, fleet, mission.expected, mission.event)
+            authority.start()
         try:
             return await mission.run()
         finally:
+            if authority is not None:
+                authority.close()
             fleet.close()
             await asyncio.sleep(0)
 

@@ -27,7 +27,27 @@ key (under plumefleet/<fleet>/)  payload fields
                                a TOML-shaped object); published at the start and answered
                                as a queryable, so a late viewer can draw the plume
 ``events``                     t, text: one line of the mission's event log
+``clock/grant``                the lockstep clock (``--lockstep``; its authority is the
+                               ground station): seq (1, 2, ...), from_s, until_s (fleet sim
+                               seconds: every vehicle may step from from_s to until_s, no
+                               further), sent {"<sysid>": MAVLink messages the ground
+                               station has sent that vehicle so far, on the vehicle's own
+                               count}, members [sysids the
+                               barrier waits for]
+``clock/ready/<sysid>``        a vehicle's answer: sysid, seq (of the grant it finished;
+                               null before its first: "I am here"), t_s (its clock in fleet
+                               sim seconds, null before its first grant), sent and
+                               received (MAVLink messages it has sent and received since
+                               boot), linked (bool: it has a MAVLink peer to send to)
 =============================  =========================================================
+
+Lockstep, one round: the authority publishes a grant; each vehicle first reads its MAVLink
+link until it has received ``sent[<sysid>]`` messages (the commands sent before the grant
+are applied before it steps), steps its physics to ``until_s``, sends the telemetry due,
+then publishes ``ready``. When every member is ready, the ground station reads its links
+until it holds every message each vehicle said it sent, hands them to the mission in sysid
+order, and its sim time becomes ``until_s``. A vehicle joins the barrier with its first
+``ready`` and leaves it when silent for a wall-time timeout (it is re-admitted when heard).
 """
 
 from __future__ import annotations
@@ -47,6 +67,7 @@ __all__ = [
     "check_fleet_name",
     "decode",
     "encode",
+    "joiner_config",
     "key_for",
     "subscription_key",
 ]
@@ -88,10 +109,13 @@ _KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "summary": ("mission/summary", ("converged", "iterations")),
     "scenario": ("mission/scenario", ("source", "scenario")),
     "event": ("events", ("t", "text")),
+    "grant": ("clock/grant", ("seq", "from_s", "until_s", "sent", "members")),
+    "ready": ("clock/ready/{sysid}", ("sysid", "seq", "t_s", "sent", "received", "linked")),
 }
 _KIND_OF_TEMPLATE = {template: kind for kind, (template, _) in _KINDS.items()}
 _KEY_PATTERN = re.compile(
-    rf"{ROOT}/(?P<fleet>[A-Za-z0-9_-]+)/(?:vehicle/(?P<sysid>\d+)/(?P<leaf>[a-z]+)|(?P<rest>.+))"
+    rf"{ROOT}/(?P<fleet>[A-Za-z0-9_-]+)/(?:vehicle/(?P<sysid>\d+)/(?P<leaf>[a-z]+)"
+    r"|clock/ready/(?P<ready>\d+)|(?P<rest>.+))"
 )
 
 
@@ -154,7 +178,9 @@ def decode(key: str, data: bytes) -> BusMessage:
     """Parse a message received under ``key``; raises BusPayloadError saying what is wrong."""
     match = _KEY_PATTERN.fullmatch(key)
     template = None
-    if match is not None:
+    if match is not None and match["ready"] is not None:
+        template = "clock/ready/{sysid}"
+    elif match is not None:
         template = f"vehicle/{{sysid}}/{match['leaf']}" if match["sysid"] else match["rest"]
     kind = _KIND_OF_TEMPLATE.get(template)
     if match is None or kind is None:
@@ -171,6 +197,22 @@ def decode(key: str, data: bytes) -> BusMessage:
     missing = [f for f in _KINDS[kind][1] if f not in doc]
     if missing:
         raise BusPayloadError(f"{key}: payload lacks {', '.join(missing)}")
-    if match["sysid"] is not None and doc.get("sysid") != int(match["sysid"]):
+    sysid = match["sysid"] or match["ready"]
+    if sysid is not None and doc.get("sysid") != int(sysid):
         raise BusPayloadError(f"{key}: payload sysid {doc.get('sysid')!r} differs from the key")
     return BusMessage(kind, match["fleet"], doc)
+
+
+def joiner_config(spec: str) -> dict[str, str]:
+    """zenoh config entries (key: JSON5 value, for ``zenoh.Config.insert_json5``) for a
+    process that joins the bus at ``--zenoh`` endpoint ``spec`` (``tcp/HOST:PORT``) as a zenoh
+    client of the peer (or router) listening there: no listening socket of its own, no
+    multicast scouting; what it publishes reaches every other client through that peer. A
+    client cannot open while nothing listens there: retry. A vehicle's lockstep clock uses
+    it (its zenoh import stays out of this module)."""
+    return {
+        "mode": '"client"',
+        "scouting/multicast/enabled": "false",
+        "listen/endpoints": "[]",
+        "connect/endpoints": json.dumps([spec]),
+    }

@@ -16,6 +16,7 @@ __all__ = [
     "fail",
     "finite_float",
     "positive_float",
+    "speedup",
     "vec3",
 ]
 
@@ -53,6 +54,12 @@ def positive_float(text: str) -> float:
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} must be positive")
     return value
+
+
+def speedup(text: str) -> float:
+    """``--speedup``: a finite number > 0, or ``max`` (``math.inf``: as fast as the slowest
+    process allows, which only a lockstep clock can do)."""
+    return math.inf if text == "max" else positive_float(text)
 
 
 def vec3(text: str) -> tuple[float, float, float]:

@@ -8,14 +8,16 @@ of ``common``), as ArduCopter speaks it.
 from __future__ import annotations
 
 import os
-import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from protocol.signing import enable_signing
+
 __all__ = [
     "LOOPBACK",
+    "frame",
     "gcs_heartbeat",
     "load_signing_key",
     "mavlink",
@@ -24,25 +26,29 @@ __all__ = [
 ]
 
 LOOPBACK = "127.0.0.1"
-SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01T00:00:00Z
 
 
 def new_codec(system_id: int, component_id: int, signing_key: bytes | None = None):
     """A MAVLink 2 encoder/decoder for one system, robust to garbage in its input.
 
-    With ``signing_key`` (32 bytes), outgoing messages are signed and incoming unsigned or
-    wrongly signed ones are rejected (pymavlink counts them in ``codec.signing``).
+    With ``signing_key`` (32 bytes), outgoing messages are signed and incoming unsigned,
+    wrongly signed or replayed ones are rejected (protocol/signing.py; pymavlink counts
+    them in ``codec.signing``).
     """
     codec = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
     codec.robust_parsing = True
     if signing_key is not None:
-        codec.signing.secret_key = signing_key
-        codec.signing.sign_outgoing = True
-        codec.signing.link_id = 0
-        codec.signing.allow_unsigned_callback = lambda _codec, _msgid: False
-        # 10 us units since 2015-01-01, as the signing spec says; peers refuse stale stamps
-        codec.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX) * 100_000)
+        enable_signing(codec, signing_key)
     return codec
+
+
+def frame(msg, codec) -> bytes:
+    """``msg`` packed by ``codec`` as the next frame of its link: with the codec's sequence
+    number, which then advances (pymavlink's ``pack`` alone never advances it; receivers
+    count lost frames by it and tell a radio's duplicate by it)."""
+    data = msg.pack(codec)
+    codec.seq = (codec.seq + 1) % 256
+    return data
 
 
 def load_signing_key(path: str) -> bytes:

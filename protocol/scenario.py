@@ -3,7 +3,7 @@
 Every section is a frozen dataclass; the loader checks every key's name and type against
 the dataclass and each section's own checks, and reports a bad file as
 ``ScenarioError("FILE: [section] key: reason")``. ``paper`` names the built-in scenario
-that reproduces the thesis' Tables 4.1-4.6.
+that reproduces the thesis' Tables 4.1-4.6, ``unsteady`` one with a filament plume.
 """
 
 from __future__ import annotations
@@ -18,23 +18,33 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "BUILT_IN_SCENARIOS",
+    "ESTIMATE_UNKNOWNS",
+    "FILAMENT_DEFAULTS",
+    "PLANNER_NAMES",
+    "PLUME_MODELS",
     "ConvergenceSection",
+    "EstimateSection",
     "FleetSection",
     "LinkSection",
     "MissionSection",
     "OriginSection",
+    "PlannerSection",
     "PlumeSection",
     "PsoSection",
     "Scenario",
     "ScenarioError",
     "SearchSection",
     "SensorSection",
+    "filament_problems",
     "load_scenario",
     "parse_scenario",
     "scenario_to_dict",
 ]
 
 Vec3 = tuple[float, float, float]
+# protocol/scenarios/NAME.toml: the thesis' scenario and an unsteady (filament) plume
+BUILT_IN_SCENARIOS = ("paper", "unsteady")
 
 
 class ScenarioError(ValueError):
@@ -58,10 +68,53 @@ class OriginSection:
         return problems
 
 
+PLUME_MODELS = ("gaussian", "filament")
+# the filament model's [plume] keys (sitl/environment/filament.py) and their values when unset
+FILAMENT_DEFAULTS: dict[str, float | int] = {
+    "release_rate_hz": 2.0,  # filaments per second
+    "filament_sigma_m": 1.0,  # a filament's kernel sigma at release, m
+    "diffusivity_m2_s": 3.0,  # K: the kernel's variance grows 2 K per second, m^2/s
+    "meander_sigma_deg": 20.0,  # the wind direction's standard deviation, degrees
+    "meander_tau_s": 1.0,  # its time constant, s
+    "lifetime_s": 20.0,  # filaments older than this are dropped, s
+    "step_s": 0.1,  # the internal step, s
+    "seed": 0,  # seeds the meander
+}
+MAX_FILAMENTS = 20_000  # release_rate_hz x lifetime_s may not exceed this (evaluation cost)
+
+
+def filament_problems(p: Any) -> dict[str, str]:
+    """What is wrong with a filament plume's settings ``p`` (an object with the
+    :data:`FILAMENT_DEFAULTS` names as attributes; None: unset), as {key: reason}."""
+    v = {k: d if getattr(p, k) is None else getattr(p, k) for k, d in FILAMENT_DEFAULTS.items()}
+    problems = {}
+    for name in ("release_rate_hz", "filament_sigma_m", "meander_tau_s", "lifetime_s", "step_s"):
+        if not (math.isfinite(v[name]) and v[name] > 0.0):
+            problems[name] = "must be positive"
+    if not (math.isfinite(v["diffusivity_m2_s"]) and v["diffusivity_m2_s"] >= 0.0):
+        problems["diffusivity_m2_s"] = "must be >= 0"
+    if not 0.0 <= v["meander_sigma_deg"] <= 45.0:
+        problems["meander_sigma_deg"] = "must lie in [0, 45] degrees"
+    if v["seed"] < 0:
+        problems["seed"] = "must be >= 0"
+    alive = v["release_rate_hz"] * v["lifetime_s"]
+    if not problems and alive > MAX_FILAMENTS:
+        problems["lifetime_s"] = (f"release_rate_hz x lifetime_s is {alive:g} filaments alive; "
+                                  f"at most {MAX_FILAMENTS}")  # fmt: skip
+    if not problems and v["step_s"] > min(1.0, v["lifetime_s"] / 2.0):
+        problems["step_s"] = "must be at most 1 s and at most half of lifetime_s"
+    return problems
+
+
 @dataclass(frozen=True, slots=True)
 class PlumeSection:
-    """The Gaussian plume (3.6); field names match :class:`sitl.environment.GaussianPlume`."""
+    """The plume: ``model`` "gaussian" (3.6; field names match
+    :class:`sitl.environment.GaussianPlume`) or "filament" (unsteady; the keys of
+    :data:`FILAMENT_DEFAULTS`, see :class:`sitl.environment.FilamentPlume`, with q,
+    wind_speed, stack_height, source_ned, wind_to_deg and reflection; its spread comes from
+    diffusion and the meander, not from sigma_y, sigma_z or a stability class)."""
 
+    model: str = "gaussian"
     q: float = 20.0
     wind_speed: float = 3.0
     stack_height: float = 20.0
@@ -73,9 +126,19 @@ class PlumeSection:
     source_ned: Vec3 = (0.0, 0.0, 0.0)
     wind_to_deg: float = 0.0
     reflection: bool = False
+    release_rate_hz: float | None = None
+    filament_sigma_m: float | None = None
+    diffusivity_m2_s: float | None = None
+    meander_sigma_deg: float | None = None
+    meander_tau_s: float | None = None
+    lifetime_s: float | None = None
+    step_s: float | None = None
+    seed: int | None = None
 
     def check(self) -> dict[str, str]:
         problems = {}
+        if self.model not in PLUME_MODELS:
+            problems["model"] = "must be " + " or ".join(f'"{m}"' for m in PLUME_MODELS)
         for name in ("q", "wind_speed", "sigma_y", "sigma_z", "initial_sigma_y", "initial_sigma_z"):
             if getattr(self, name) <= 0.0:
                 problems[name] = "must be positive"
@@ -83,6 +146,16 @@ class PlumeSection:
             problems["stack_height"] = "must be >= 0"
         if self.stability_class is not None and self.stability_class not in "ABCDEF":
             problems["stability_class"] = "must be one of A, B, C, D, E, F"
+        if self.model == "filament":
+            if self.stability_class is not None:
+                problems["stability_class"] = (
+                    'not for model = "filament" (diffusivity_m2_s and the meander spread it)'
+                )
+            problems.update(filament_problems(self))
+        else:
+            for name in FILAMENT_DEFAULTS:
+                if getattr(self, name) is not None:
+                    problems[name] = 'applies only to model = "filament"'
         return problems
 
 
@@ -122,15 +195,21 @@ class FleetSection:
 
 @dataclass(frozen=True, slots=True)
 class SensorSection:
-    """Gas sensor noise (one sigma) and reporting rate."""
+    """Gas sensor noise (one sigma), reporting rate (Hz), first-order response time constant
+    ``response_s`` (s, 0: none) and detection ``threshold`` (unit of Q per m^3: readings below
+    it report 0); see :class:`sitl.environment.GasSensor`."""
 
     noise_rel: float = 0.0
     noise_abs: float = 0.0
     rate_hz: float = 5.0
+    response_s: float = 0.0
+    threshold: float = 0.0
 
     def check(self) -> dict[str, str]:
         problems = {}
-        for name in ("noise_rel", "noise_abs"):
+        if not 0.0 <= self.response_s <= 60.0:
+            problems["response_s"] = "must lie in [0, 60] s (0: no lag)"
+        for name in ("noise_rel", "noise_abs", "threshold"):
             if getattr(self, name) < 0.0:
                 problems[name] = "must be >= 0"
         if not 0.0 < self.rate_hz <= 50.0:
@@ -182,6 +261,43 @@ class PsoSection:
                 problems[name] = "must be >= 0"
         if self.max_iterations < 1:
             problems["max_iterations"] = "must be at least 1"
+        return problems
+
+
+PLANNER_NAMES = ("pso", "pso-gc", "gradient", "infotaxis")  # gcs/planners/__init__.py PLANNERS
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerSection:
+    """Which planner flies the search (gcs/planners/; ``plumefleet run --planner`` overrides
+    ``name``) and the settings of the planners beyond PSO (PSO's are ``[pso]``; every
+    planner moves a drone at most ``[pso] velocity_max`` m per ``[pso] period_s``).
+
+    ``formation_m``: ring radius of the formations that gradient and infotaxis fly, m
+    (widened to keep ``[mission] separation_m``). ``window``: periods of readings the
+    gradient fit uses; ``fit_radius_m``: how far from the formation's centre, m.
+    ``model_rel``: the smallest relative misfit infotaxis allows its bump model;
+    ``settle_m``: the one-sigma (m) of the estimated maximum below which gradient and
+    infotaxis call the search settled (infotaxis then gathers on it)."""
+
+    name: str = "pso-gc"
+    formation_m: float = 3.0
+    window: int = 200
+    fit_radius_m: float = 15.0
+    model_rel: float = 0.05
+    settle_m: float = 0.25
+
+    def check(self) -> dict[str, str]:
+        problems = {}
+        if self.name not in PLANNER_NAMES:
+            problems["name"] = "must be one of " + ", ".join(PLANNER_NAMES)
+        for key in ("formation_m", "fit_radius_m", "settle_m"):
+            if getattr(self, key) <= 0.0:
+                problems[key] = "must be positive"
+        if self.model_rel < 0.0:
+            problems["model_rel"] = "must be >= 0"
+        if self.window < 1:
+            problems["window"] = "must be at least 1"
         return problems
 
 
@@ -260,6 +376,34 @@ class LinkSection:
         return problems
 
 
+ESTIMATE_UNKNOWNS = ("sigma", "wind_direction")
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateSection:
+    """The source estimate after the search (gcs/search/source_fit.py).
+
+    ``unknown``: what of ``[plume]`` the fit may not take as known and fits too, names from
+    ``ESTIMATE_UNKNOWNS``: "sigma" (the two constant sigmas, or the stability class A-F when
+    ``[plume]`` has one) and "wind_direction". ``average_cell_m``: average the readings per
+    cube of this side (m) and fit the means, for an unsteady plume; 0 fits every reading."""
+
+    unknown: tuple[str, ...] = ()
+    average_cell_m: float = 0.0
+
+    def check(self) -> dict[str, str]:
+        problems = {}
+        bad = [name for name in self.unknown if name not in ESTIMATE_UNKNOWNS]
+        if bad:
+            problems["unknown"] = (f"{bad[0]!r} is not one of "
+                                   + ", ".join(repr(n) for n in ESTIMATE_UNKNOWNS))  # fmt: skip
+        elif len(set(self.unknown)) != len(self.unknown):
+            problems["unknown"] = "names a parameter twice"
+        if self.average_cell_m < 0.0:
+            problems["average_cell_m"] = "must be >= 0 (0: no averaging)"
+        return problems
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
     """A whole scenario; ``source`` is the file it came from (or ``paper``)."""
@@ -270,9 +414,11 @@ class Scenario:
     search: SearchSection = field(default_factory=SearchSection)
     sensor: SensorSection = field(default_factory=SensorSection)
     pso: PsoSection = field(default_factory=PsoSection)
+    planner: PlannerSection = field(default_factory=PlannerSection)
     convergence: ConvergenceSection = field(default_factory=ConvergenceSection)
     mission: MissionSection = field(default_factory=MissionSection)
     link: LinkSection = field(default_factory=LinkSection)
+    estimate: EstimateSection = field(default_factory=EstimateSection)
     source: str = "<defaults>"
 
 
@@ -283,9 +429,11 @@ _SECTIONS: dict[str, type] = {
     "search": SearchSection,
     "sensor": SensorSection,
     "pso": PsoSection,
+    "planner": PlannerSection,
     "convergence": ConvergenceSection,
     "mission": MissionSection,
     "link": LinkSection,
+    "estimate": EstimateSection,
 }
 
 
@@ -318,10 +466,12 @@ def _convert(value: Any, annotation: Any, where: str) -> Any:
         if not isinstance(value, list) or len(value) != 3:
             raise ScenarioError(f"{where}: must be a list of three numbers [n, e, d]")
         return tuple(_convert(v, float, where) for v in value)
-    if origin is tuple:  # tuple[Vec3, ...]
+    if origin is tuple:  # tuple[Vec3, ...] or tuple[str, ...]
+        item = typing.get_args(hint)[0]
         if not isinstance(value, list):
-            raise ScenarioError(f"{where}: must be a list of [n, e, d] rows")
-        return tuple(_convert(v, Vec3, f"{where}[{i}]") for i, v in enumerate(value))
+            rows = "[n, e, d] rows" if item == Vec3 else "strings"
+            raise ScenarioError(f"{where}: must be a list of {rows}")
+        return tuple(_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value))
     raise TypeError(f"unsupported scenario field type {hint!r}")
 
 
@@ -380,10 +530,12 @@ def _plain(value: Any) -> Any:
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """Load ``paper`` (built in) or a TOML file; raises :class:`ScenarioError` if bad."""
-    if name_or_path == "paper":
-        text = resources.files("protocol").joinpath("scenarios/paper.toml").read_text("utf-8")
-        source = "paper"
+    """Load a built-in scenario (:data:`BUILT_IN_SCENARIOS`) or a TOML file; raises
+    :class:`ScenarioError` if bad."""
+    if name_or_path in BUILT_IN_SCENARIOS:
+        path = f"scenarios/{name_or_path}.toml"
+        text = resources.files("protocol").joinpath(path).read_text("utf-8")
+        source = name_or_path
     else:
         path = Path(name_or_path)
         try:

@@ -7,6 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
+from protocol.bus import DEFAULT_ENDPOINT, check_fleet_name
 from protocol.cli_args import OneLineArgumentParser, bounded_int, fail, positive_float, vec3
 
 __all__ = ["add_sitl_parser", "main"]
@@ -47,6 +48,26 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and gusts")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes)")
     p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="step only when the ground station's lockstep clock grants it (over zenoh, "
+        "see --zenoh; --speedup is then the clock's business)",
+    )
+    p.add_argument(
+        "--zenoh",
+        default=DEFAULT_ENDPOINT,
+        metavar="tcp/HOST:PORT|CONFIG.json5",
+        help=f"with --lockstep: the ground station's bus endpoint (default {DEFAULT_ENDPOINT}; "
+        "joined as a zenoh peer that talks only to it) or a zenoh config file",
+    )
+    p.add_argument(
+        "--fleet",
+        type=_fleet_name,
+        default="default",
+        metavar="NAME",
+        help="with --lockstep: the bus's key prefix is plumefleet/NAME/ (default: default)",
+    )
+    p.add_argument(
         "--stock-arducopter",
         action="store_true",
         help="behave like stock ArduCopter SITL: no PLUME gas sensor (NAMED_VALUE_FLOAT is "
@@ -54,6 +75,13 @@ def configure(p: argparse.ArgumentParser) -> None:
         "25 sim s, no streams until asked, EKF origin at the spawn point",
     )
     p.set_defaults(func=run)
+
+
+def _fleet_name(text: str) -> str:
+    try:
+        return check_fleet_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
@@ -93,7 +121,16 @@ def run(args: argparse.Namespace) -> int:
     vehicle = Vehicle(
         args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key, profile
     )
-    vehicle.run()
+    clock = None
+    if args.lockstep:
+        from sitl.lockstep import LockstepClient, LockstepError
+
+        try:
+            clock = LockstepClient(args.zenoh, args.fleet, args.sysid)
+        except LockstepError as exc:
+            link.close()
+            return fail("sitl", exc)
+    vehicle.run(clock)
     return 0
 
 

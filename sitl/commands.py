@@ -36,6 +36,10 @@ def _command(v: Vehicle, msg) -> None:
     else:
         params += [msg.param5, msg.param6, msg.param7]
     ap = v.autopilot
+    if v.repeats.repeat(msg, ap.time_s):  # a retry or copy of one that ran (command_repeats)
+        v.counters["commands_repeated"] += 1
+        _ack(v, msg, mav.MAV_RESULT_ACCEPTED)
+        return
     result = mav.MAV_RESULT_ACCEPTED
     replies = []  # sent after the COMMAND_ACK, as the MAVLink command protocol has it
     try:
@@ -87,19 +91,24 @@ def _command(v: Vehicle, msg) -> None:
     except (ValueError, OverflowError):
         result = mav.MAV_RESULT_DENIED
         v.announce(4, f"Command {cmd} refused: bad parameter")
-    v.send(
-        mav.MAVLink_command_ack_message(
-            cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        )
-    )
+    v.repeats.ran(msg, result, ap.time_s)
+    _ack(v, msg, result)
     for reply in replies:
         v.send(reply)
+
+
+def _ack(v: Vehicle, msg, result: int) -> None:
+    accepted = result == mav.MAV_RESULT_ACCEPTED
+    v.counters["commands_accepted" if accepted else "commands_refused"] += 1
+    v.send(mav.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                           msg.get_srcComponent()))  # fmt: skip
 
 
 def _set_mode(v: Vehicle, msg) -> None:
     try:
         v.autopilot.set_mode(int(msg.custom_mode))
     except Refusal as refusal:
+        v.counters["modes_refused"] += 1
         v.announce(4, str(refusal))
 
 
@@ -114,6 +123,12 @@ def _target_fields(msg) -> tuple[list[float], list[float], float, float]:
 def _position_target(v: Vehicle, msg) -> None:
     ap = v.autopilot
     mask = msg.type_mask
+    if v.target_stamps.stale(msg, ap.time_s):  # overtaken on the way (guided_commands)
+        v.counters["targets_stale"] += 1
+        return
+    if not v.target_rate.allow(msg, ap.time_s):  # a flood (guided_commands.TargetRate)
+        v.counters["targets_rate_limited"] += 1
+        return
     try:
         pos, vel, yaw, yaw_rate = _target_fields(msg)
         use_pos = (mask & IGNORE_POS) != IGNORE_POS
@@ -142,6 +157,8 @@ def _position_target(v: Vehicle, msg) -> None:
             yaw_rate_rad_s=None if mask & IGNORE_YAW_RATE else yaw_rate,
         )
         ap.set_guided_target(target)
+        v.target_stamps.applied(msg, ap.time_s)
+        v.counters["targets_applied"] += 1
     except Refusal as refusal:
         v.counters["targets_refused"] += 1
         v.announce(4, str(refusal))
@@ -210,6 +227,7 @@ def _param_set(v: Vehicle, msg) -> None:
     try:
         v.params.set(name, msg.param_value)
     except ParamError as exc:
+        v.counters["params_refused"] += 1
         v.announce(4, f"Param refused: {exc}")
         if name in v.params.names():
             v.send(_param_value(v, name))  # tell the GCS the value that stands

@@ -15,13 +15,15 @@ neglected as in the thesis. Euler angles are singular at pitch = +-90 deg; the c
 tilt limit keeps the vehicle far from it.
 
 Everything here is plain floats and the math module: a numpy call on a 3-vector costs more
-than the arithmetic it does (see benchmarks/physics.py).
+than the arithmetic it does (see benchmarks/physics.py), and the integrator is written out by
+hand because generic tuple arithmetic costs several times the model itself.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from math import cos, sin
 
 from sitl.mixer import inputs_from_rotor_speeds
 from sitl.vehicle_params import GRAVITY, QuadrotorParams
@@ -53,37 +55,27 @@ NO_WRENCH = Wrench()
 
 
 def _rates(
-    vn: float,
-    ve: float,
-    vd: float,
-    phi: float,
-    theta: float,
-    psi: float,
-    p: float,
-    q: float,
-    r: float,
-    k: tuple[float, ...],
+    phi: float, theta: float, psi: float, p: float, q: float, r: float, k: tuple[float, ...]
 ) -> tuple[float, ...]:
-    """The right-hand side of (2.22)-(2.24) for :func:`derivative` and :func:`rk4_step`.
+    """The accelerations and angular rates of (2.22)-(2.24) at one attitude and body rate.
 
+    Returns ``(vn_dot, ve_dot, vd_dot, phi_dot, theta_dot, psi_dot, p_dot, q_dot, r_dot)``;
+    position and velocity do not enter them (the position's rate is the velocity itself).
     ``k`` packs what stays constant over a step (see :func:`_step_constants`)."""
     thrust_per_mass, fn_m, fe_m, fd_m, a_p, b_p, a_q, b_q, a_r, b_r = k
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    sth, cth = math.sin(theta), math.cos(theta)
-    spsi, cpsi = math.sin(psi), math.cos(psi)
+    sphi = sin(phi)
+    cphi = cos(phi)
+    sth = sin(theta)
+    cth = cos(theta)
+    spsi = sin(psi)
+    cpsi = cos(psi)
     cphi_sth = cphi * sth
-    # Third column of the ZYX rotation matrix (2.4): the body z axis in NED.
-    an = fn_m - thrust_per_mass * (cphi_sth * cpsi + sphi * spsi)
-    ae = fe_m - thrust_per_mass * (cphi_sth * spsi - sphi * cpsi)
-    ad = fd_m - thrust_per_mass * (cphi * cth)
     qs_rc = q * sphi + r * cphi
+    # Third column of the ZYX rotation matrix (2.4): the body z axis in NED.
     return (
-        vn,
-        ve,
-        vd,
-        an,
-        ae,
-        ad,
+        fn_m - thrust_per_mass * (cphi_sth * cpsi + sphi * spsi),
+        fe_m - thrust_per_mass * (cphi_sth * spsi - sphi * cpsi),
+        fd_m - thrust_per_mass * (cphi * cth),
         p + qs_rc * sth / cth,
         q * cphi - r * sphi,
         qs_rc / cth,
@@ -130,36 +122,53 @@ def derivative(
     -------
     The derivative of each state component, same order and units per second.
     """
-    return _rates(*s[3:], _step_constants(params, u, w))
+    return (*s[3:6], *_rates(*s[6:], _step_constants(params, u, w)))
 
 
 def rk4_step(
     s: State, dt: float, params: QuadrotorParams, u: tuple[float, float, float, float], w: Wrench
 ) -> State:
-    """One classical fourth-order Runge-Kutta step of :func:`derivative` with u, w held.
+    """One classical fourth-order Runge-Kutta step of :func:`derivative` with u, w held."""
+    return _rk4(s, dt, _step_constants(params, u, w))
 
-    Written out by hand: building intermediate states with generic tuple arithmetic costs
-    several times more than the model itself."""
-    k = _step_constants(params, u, w)
-    _n, _e, _d, vn, ve, vd, phi, th, psi, p, q, r = s
+
+def _rk4(s: State, dt: float, k: tuple[float, ...]) -> State:
+    """Classical RK4 of (2.22)-(2.24) over ``dt`` with the step constants ``k``, written out.
+
+    The stages evaluate only :func:`_rates` (attitude and body rates in, accelerations and
+    angular rates out; stage 1's are a1..a9, stage 2's b1..b9, then c, f). The position's
+    stage rates are the velocity's stage values, so with k1, k2, k3 the accelerations of the
+    first three stages its RK4 update ``dt/6 (v + 2 (v + h k1) + 2 (v + h k2) + (v + dt k3))``
+    folds to ``dt v + dt^2/6 (k1 + k2 + k3)`` (h = dt/2): the same sum in fewer operations,
+    equal to the unfolded form to rounding (tests/test_dynamics_reference.py).
+    """
+    n, e, d, vn, ve, vd, phi, th, psi, p, q, r = s
     h = 0.5 * dt
-    a = _rates(vn, ve, vd, phi, th, psi, p, q, r, k)
-    b = _rates(
-        vn + h * a[3], ve + h * a[4], vd + h * a[5], phi + h * a[6], th + h * a[7],
-        psi + h * a[8], p + h * a[9], q + h * a[10], r + h * a[11], k,
-    )  # fmt: skip
-    c = _rates(
-        vn + h * b[3], ve + h * b[4], vd + h * b[5], phi + h * b[6], th + h * b[7],
-        psi + h * b[8], p + h * b[9], q + h * b[10], r + h * b[11], k,
-    )  # fmt: skip
-    f = _rates(
-        vn + dt * c[3], ve + dt * c[4], vd + dt * c[5], phi + dt * c[6], th + dt * c[7],
-        psi + dt * c[8], p + dt * c[9], q + dt * c[10], r + dt * c[11], k,
-    )  # fmt: skip
+    a1, a2, a3, a4, a5, a6, a7, a8, a9 = _rates(phi, th, psi, p, q, r, k)
+    b1, b2, b3, b4, b5, b6, b7, b8, b9 = _rates(
+        phi + h * a4, th + h * a5, psi + h * a6, p + h * a7, q + h * a8, r + h * a9, k
+    )
+    c1, c2, c3, c4, c5, c6, c7, c8, c9 = _rates(
+        phi + h * b4, th + h * b5, psi + h * b6, p + h * b7, q + h * b8, r + h * b9, k
+    )
+    f1, f2, f3, f4, f5, f6, f7, f8, f9 = _rates(
+        phi + dt * c4, th + dt * c5, psi + dt * c6, p + dt * c7, q + dt * c8, r + dt * c9, k
+    )
     w6 = dt / 6.0
-    return tuple(
-        x + w6 * (ka + 2.0 * (kb + kc) + kf)
-        for x, ka, kb, kc, kf in zip(s, a, b, c, f, strict=True)
+    dd = dt * w6
+    return (
+        n + dt * vn + dd * (a1 + b1 + c1),
+        e + dt * ve + dd * (a2 + b2 + c2),
+        d + dt * vd + dd * (a3 + b3 + c3),
+        vn + w6 * (a1 + 2.0 * (b1 + c1) + f1),
+        ve + w6 * (a2 + 2.0 * (b2 + c2) + f2),
+        vd + w6 * (a3 + 2.0 * (b3 + c3) + f3),
+        phi + w6 * (a4 + 2.0 * (b4 + c4) + f4),
+        th + w6 * (a5 + 2.0 * (b5 + c5) + f5),
+        psi + w6 * (a6 + 2.0 * (b6 + c6) + f6),
+        p + w6 * (a7 + 2.0 * (b7 + c7) + f7),
+        q + w6 * (a8 + 2.0 * (b8 + c8) + f8),
+        r + w6 * (a9 + 2.0 * (b9 + c9) + f9),
     )
 
 
@@ -178,6 +187,11 @@ class Plant:
     Ground: the plane d = 0. A vehicle touching it with less thrust than weight rests on it
     (position clamped, velocity and roll/pitch/rates zeroed, yaw kept) instead of falling
     through; more thrust than weight lifts it off.
+
+    Cost: the inputs (clamped speeds, U of (2.26), the step constants) are worked out again
+    only when the command, the wrench or ``dt`` changes (compared by value), and a vehicle at
+    rest on the ground under equal rotor speeds, no external force and less thrust than weight
+    is left as it is, which is exactly what integrating and resting it again would give.
     """
 
     params: QuadrotorParams = field(default_factory=QuadrotorParams)
@@ -185,6 +199,13 @@ class Plant:
     rotor_speeds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     time_s: float = 0.0
     ground: bool = True
+    _command: tuple[float, ...] | None = field(default=None, init=False, repr=False)
+    _wrench: Wrench | None = field(default=None, init=False, repr=False)
+    _dt: float = field(default=0.0, init=False, repr=False)
+    _k: tuple[float, ...] = field(default=(), init=False, repr=False)
+    _thrust: float = field(default=0.0, init=False, repr=False)
+    _stays_at_rest: bool = field(default=False, init=False, repr=False)
+    _resting: State | None = field(default=None, init=False, repr=False)
 
     def step(self, dt: float, rotor_command: tuple[float, ...], wrench: Wrench = NO_WRENCH) -> None:
         """Advance sim time by ``dt`` seconds.
@@ -195,6 +216,26 @@ class Plant:
         rotor_command : four commanded rotor speeds, rad/s; clamped to [0, rotor_speed_max].
         wrench : external disturbance during the step.
         """
+        if (
+            rotor_command != self._command
+            or (wrench is not self._wrench and wrench != self._wrench)
+            or dt != self._dt
+            or self.params.motor_time_constant_s > 0.0
+        ):
+            self._set_inputs(dt, rotor_command, wrench)
+        s = self.state
+        if s is self._resting and self._stays_at_rest:
+            self.time_s += dt
+            return
+        s = _rk4(s, dt, self._k)
+        if self.ground and s[2] >= 0.0:
+            s = self._rest_on_ground(s, self._thrust, wrench)
+        if not -math.pi <= s[8] < math.pi:
+            s = (*s[:8], _wrap_pi(s[8]), *s[9:])
+        self.state = s
+        self.time_s += dt
+
+    def _set_inputs(self, dt: float, rotor_command: tuple[float, ...], wrench: Wrench) -> None:
         params = self.params
         top = params.rotor_speed_max
         w1, w2, w3, w4 = rotor_command
@@ -206,13 +247,16 @@ class Plant:
             cmd = tuple(c + (w - c) * alpha for c, w in zip(cmd, self.rotor_speeds, strict=True))
         self.rotor_speeds = cmd
         u = inputs_from_rotor_speeds(params, *cmd)
-        s = rk4_step(self.state, dt, params, u, wrench)
-        if self.ground and s[2] >= 0.0:
-            s = self._rest_on_ground(s, u[0], wrench)
-        if not -math.pi <= s[8] < math.pi:
-            s = (*s[:8], _wrap_pi(s[8]), *s[9:])
-        self.state = s
-        self.time_s += dt
+        k = _step_constants(params, u, wrench)
+        self._command, self._wrench, self._dt = tuple(rotor_command), wrench, dt
+        self._k, self._thrust = k, u[0]
+        # At rest (level, still) with no torque, no horizontal force and thrust not above
+        # weight, every stage of _rk4 has zero rates and the ground takes the vehicle back.
+        self._stays_at_rest = (
+            k[1] == k[2] == k[5] == k[7] == k[9] == 0.0
+            and k[0] <= k[3]
+            and u[0] <= params.mass_kg * GRAVITY + wrench.fd
+        )
 
     def _rest_on_ground(self, s: State, thrust: float, wrench: Wrench) -> State:
         phi, theta = s[6], s[7]
@@ -220,7 +264,9 @@ class Plant:
         weight = self.params.mass_kg * GRAVITY + wrench.fd
         if lift > weight and s[5] < 0.0:
             return s
-        return (s[0], s[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s[8], 0.0, 0.0, 0.0)
+        rest = (s[0], s[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, s[8], 0.0, 0.0, 0.0)
+        self._resting = rest
+        return rest
 
     @property
     def on_ground(self) -> bool:

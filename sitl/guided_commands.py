@@ -1,4 +1,5 @@
-"""MAV_CMD_DO_REPOSITION and MAV_CMD_CONDITION_YAW as ArduCopter handles them.
+"""MAV_CMD_DO_REPOSITION and MAV_CMD_CONDITION_YAW as ArduCopter handles them, and the time
+stamps that keep a late SET_POSITION_TARGET_* from overriding a newer one.
 
 Both come as COMMAND_INT (x, y in degrees * 1e7 with their ``frame``) or COMMAND_LONG (param5,
 param6 in degrees; ArduPilot converts such a COMMAND_LONG to COMMAND_INT with MAV_FRAME_GLOBAL).
@@ -20,11 +21,21 @@ from sitl.control import Setpoint
 if TYPE_CHECKING:
     from sitl.vehicle import Vehicle
 
-__all__ = ["condition_yaw", "reposition"]
+__all__ = [
+    "RESTART_GAP_MS",
+    "STAMP_MEMORY_S",
+    "TargetRate",
+    "TargetStamps",
+    "condition_yaw",
+    "reposition",
+]
 
 _ABSOLUTE = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
 _RELATIVE = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 ALT_MAX_M = 83_000.0  # ArduPilot's LOCATION_ALT_MAX_M
+RESTART_GAP_MS = 10_000  # a stamp this much older than the newest: the sender restarted
+STAMP_MEMORY_S = 5.0  # sim s: a newest stamp older than this is forgotten (a new sender)
+_OFFSET_FRAMES = (mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
 
 
 def _location(msg) -> tuple[float, float, float, int]:
@@ -125,3 +136,66 @@ def condition_yaw(v: Vehicle, msg) -> int:
     except Refusal as refusal:
         return _refuse(v, mav.MAV_RESULT_FAILED, str(refusal))
     return mav.MAV_RESULT_ACCEPTED
+
+
+class TargetStamps:
+    """Stale setpoints by their time stamp (issue 11 item 4; ArduPilot has no such check).
+
+    A SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT whose ``time_boot_ms`` is older than the
+    newest one applied from the same sender (system, component) was overtaken on the way
+    and is stale; so is one with the same stamp in an offset frame (LOCAL_OFFSET_NED,
+    BODY_OFFSET_NED: a copy would move the vehicle on by the offset again). A stamp of 0
+    means the sender keeps no time (pymavlink's default) and is always fresh. A sender that
+    started again (a restarted or resumed ground station, its clock begun anew) is fresh: its
+    stamp is more than RESTART_GAP_MS older than the newest, or the newest was applied more
+    than STAMP_MEMORY_S sim seconds ago (a late copy comes within a fraction of a second).
+    """
+
+    def __init__(self) -> None:
+        self._newest: dict[tuple[int, int], tuple[int, float]] = {}  # (stamp ms, applied sim s)
+
+    def stale(self, msg, now_s: float) -> bool:
+        """True when ``msg`` must be ignored as stale at vehicle sim time ``now_s`` (see the
+        class docstring)."""
+        stamp = msg.time_boot_ms
+        newest, applied_s = self._newest.get((msg.get_srcSystem(), msg.get_srcComponent()),
+                                             (0, -STAMP_MEMORY_S))  # fmt: skip
+        if stamp == 0 or now_s - applied_s > STAMP_MEMORY_S or newest - stamp > RESTART_GAP_MS:
+            return False
+        offset = msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and (
+            msg.coordinate_frame in _OFFSET_FRAMES
+        )
+        return stamp < newest or (offset and stamp == newest)
+
+    def applied(self, msg, now_s: float) -> None:
+        """``msg`` was applied at sim time ``now_s``: its stamp is the sender's newest (0: no
+        stamp, kept as is)."""
+        if msg.time_boot_ms != 0:
+            self._newest[(msg.get_srcSystem(), msg.get_srcComponent())] = (msg.time_boot_ms, now_s)
+
+
+TARGET_RATE_HZ = 50.0  # SET_POSITION_TARGET_* applied per sender and sim second, at most
+TARGET_BURST = 5  # ... with up to this many at once (a late GCS tick sends a few together)
+
+
+class TargetRate:
+    """A flood of SET_POSITION_TARGET_* cut to ``rate_hz`` per sender (system, component)
+    and sim second, with bursts of up to ``burst`` (a token bucket; issue 11 item 8). What
+    is over the rate is dropped before it is checked, without a STATUSTEXT each (a flood
+    must not be answered with one), and counted by the caller. A GCS sends at most 50 Hz
+    (the scenario's guard_rate_hz), so it is never cut. ArduCopter has no such limit: it
+    takes every target it reads, at its main loop's rate."""
+
+    def __init__(self, rate_hz: float = TARGET_RATE_HZ, burst: int = TARGET_BURST) -> None:
+        self.rate_hz = rate_hz
+        self.burst = float(burst)
+        self._buckets: dict[tuple[int, int], tuple[float, float]] = {}  # (tokens, sim s)
+
+    def allow(self, msg, now_s: float) -> bool:
+        """True when ``msg`` (from its sender, at sim time ``now_s``) is within the rate."""
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        tokens, then_s = self._buckets.get(sender, (self.burst, now_s))
+        tokens = min(self.burst, tokens + max(0.0, now_s - then_s) * self.rate_hz)
+        allowed = tokens >= 1.0
+        self._buckets[sender] = (tokens - 1.0 if allowed else tokens, now_s)
+        return allowed

@@ -17,15 +17,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import isfinite, sqrt
 
 from sitl.vehicle_params import QuadrotorParams
 
 __all__ = ["MixerResult", "inputs_from_rotor_speeds", "mix"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class MixerResult:
-    """What the mixer could deliver.
+    """What the mixer could deliver (read-only by convention; not frozen, which would make
+    every one of the controller's 500 Hz updates build it through ``object.__setattr__``).
 
     Attributes
     ----------
@@ -77,17 +79,16 @@ def mix(
     b4 = 4.0 * params.thrust_factor
     bl2 = 2.0 * params.thrust_factor * params.arm_length_m
     d4 = 4.0 * params.drag_factor
-    if not all(math.isfinite(x) for x in (u1, u2, u3, u4)):
+    if not (isfinite(u1) and isfinite(u2) and isfinite(u3) and isfinite(u4)):
         raise ValueError(f"mixer input is not finite: {(u1, u2, u3, u4)!r}")
     collective = u1 / b4
     roll = u2 / bl2
     pitch = u3 / bl2
     yaw = u4 / d4
-    squares = (collective - pitch - yaw, collective - roll + yaw, collective + pitch - yaw,
-               collective + roll + yaw)  # fmt: skip
-    if lo <= min(squares) and max(squares) <= hi:
-        speeds = tuple(math.sqrt(x) for x in squares)
-        return MixerResult(rotor_speeds=speeds, inputs=(u1, u2, u3, u4), saturated=False)
+    x1, x2 = collective - pitch - yaw, collective - roll + yaw
+    x3, x4 = collective + pitch - yaw, collective + roll + yaw
+    if lo <= min(x1, x2, x3, x4) and max(x1, x2, x3, x4) <= hi:
+        return MixerResult((sqrt(x1), sqrt(x2), sqrt(x3), sqrt(x4)), (u1, u2, u3, u4), False)
     # Roll and pitch alone: shift the collective so that they fit inside the limits.
     top = hi - (collective + max(abs(roll), abs(pitch)))
     bottom = (collective - max(abs(roll), abs(pitch))) - lo
@@ -102,7 +103,5 @@ def mix(
     if abs(yaw) > room:
         yaw = math.copysign(max(room, 0.0), yaw)
     squares = (base[0] - yaw, base[1] + yaw, base[2] - yaw, base[3] + yaw)
-    speeds = tuple(math.sqrt(min(max(x, lo), hi)) for x in squares)
-    return MixerResult(
-        rotor_speeds=speeds, inputs=inputs_from_rotor_speeds(params, *speeds), saturated=True
-    )
+    speeds = tuple(sqrt(min(max(x, lo), hi)) for x in squares)
+    return MixerResult(speeds, inputs_from_rotor_speeds(params, *speeds), True)

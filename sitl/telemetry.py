@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from protocol.frames import geodetic_from_ned
 from protocol.mavlink import mavlink as mav
@@ -53,10 +52,35 @@ NAMES_BY_ID = {v: k for k, v in MSG_IDS.items()}
 _GUIDED_FLAG = mav.MAV_MODE_FLAG_GUIDED_ENABLED
 
 
-@dataclass
 class _Stream:
-    interval_s: float  # 0: off
-    next_s: float = 0.0
+    """One message's schedule in sim time: ``interval_s`` (0: off) and when it is next due.
+    Setting either from outside makes its :class:`Telemetry` look at every stream again at
+    the next :meth:`Telemetry.due` (which otherwise returns at once before ``next_due_s``)."""
+
+    __slots__ = ("_interval_s", "_next_s", "_owner")
+
+    def __init__(self, owner: Telemetry, interval_s: float) -> None:
+        self._owner = owner
+        self._interval_s = interval_s
+        self._next_s = 0.0
+
+    @property
+    def interval_s(self) -> float:
+        return self._interval_s
+
+    @interval_s.setter
+    def interval_s(self, value: float) -> None:
+        self._interval_s = value
+        self._owner.next_due_s = -math.inf
+
+    @property
+    def next_s(self) -> float:
+        return self._next_s
+
+    @next_s.setter
+    def next_s(self, value: float) -> None:
+        self._next_s = value
+        self._owner.next_due_s = -math.inf
 
 
 class Telemetry:
@@ -77,7 +101,10 @@ class Telemetry:
             n: DEFAULT_RATES_HZ[n] if profile.streams_at_boot or n == "HEARTBEAT" else 0.0
             for n in names
         }
-        self.streams = {n: _Stream(1.0 / hz if hz else 0.0) for n, hz in self.default_hz.items()}
+        self.next_due_s = -math.inf  # sim s: no stream is due before this
+        self.streams = {
+            n: _Stream(self, 1.0 / hz if hz else 0.0) for n, hz in self.default_hz.items()
+        }
         self.builders: dict[str, Callable[[], object | None]] = {
             name: getattr(self, f"_build_{name.lower()}") for name in names
         }
@@ -127,14 +154,26 @@ class Telemetry:
                 out.append(self._build_gps_global_origin())
             out.append(self._build_home_position())
             self._home_announced = updates
+        if now_s < self.next_due_s:
+            return out
+        self.next_due_s = math.inf
+        next_due = math.inf
         for name, stream in self.streams.items():
-            if stream.interval_s and now_s >= stream.next_s:
-                stream.next_s += stream.interval_s
-                if stream.next_s <= now_s:  # fell behind (e.g. rate just raised)
-                    stream.next_s = now_s + stream.interval_s
+            interval = stream._interval_s
+            if not interval:
+                continue
+            next_s = stream._next_s
+            if now_s >= next_s:
+                next_s += interval
+                if next_s <= now_s:  # fell behind (e.g. rate just raised)
+                    next_s = now_s + interval
+                stream._next_s = next_s
                 msg = self.builders[name]()
                 if msg is not None:
                     out.append(msg)
+            next_due = min(next_due, next_s)
+        # a builder that changed a schedule meanwhile left -inf here: keep it
+        self.next_due_s = min(self.next_due_s, next_due)
         return out
 
     def build(self, msg_id: int) -> object | None:

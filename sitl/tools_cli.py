@@ -124,9 +124,11 @@ def add_plume_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plume",
         help="print the plume's concentration at a point or over the search volume",
-        description="Evaluate a scenario's Gaussian plume (3.6).",
+        description="Evaluate a scenario's plume: the Gaussian (3.6), or a filament plume's "
+        "time average (at --time S: its field at that sim time).",
     )
     p.add_argument("--scenario", default="paper", metavar="FILE|paper")
+    p.add_argument("--time", type=finite_float, metavar="S", help="sim time, s (unsteady plume)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--at", type=vec3, metavar="N,E,D", help="one NED point, m")
     where.add_argument(
@@ -151,8 +153,16 @@ def _run_plume(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         return fail("plume", exc)
     plume = plume_from_section(scenario.plume)
+    if args.time is not None and args.time < 0.0:
+        return fail("plume", f"--time: must be >= 0 s, got {args.time}")
+
+    def field(points):
+        if args.time is None:
+            return plume.mean_concentration(points)
+        return plume.concentration_at(points, args.time)
+
     if args.at is not None:
-        print(f"{plume.concentration(*args.at):.9g}")
+        print(f"{float(field(np.array(args.at))):.9g}")
         return 0
     lo, hi = np.array(scenario.search.min_ned), np.array(scenario.search.max_ned)
     flat = int(np.argmin(hi - lo))
@@ -162,7 +172,7 @@ def _run_plume(args: argparse.Namespace) -> int:
     pts = np.zeros((args.grid, args.grid, 3))
     pts[..., flat] = 0.5 * (lo[flat] + hi[flat])
     pts[..., axes[0]], pts[..., axes[1]] = np.meshgrid(a, b, indexing="ij")
-    values = plume.concentration_grid(pts)
+    values = field(pts)
     writer = csv.writer(sys.stdout)
     writer.writerow(("n", "e", "d", "concentration"))
     for p_ned, c in zip(pts.reshape(-1, 3), values.reshape(-1), strict=True):

@@ -1,33 +1,49 @@
 """One SITL vehicle process: the clock, the link, the autopilot and the gas sensor.
 
-The loop keeps sim time at ``speedup`` x wall time: it steps physics in whole 1 kHz steps
-until sim time catches up with the wall, then services the socket and sends what telemetry
-is due, then sleeps in ``select`` until the next step is due. When the machine cannot keep
-up it never skips physics: it lets sim time fall behind, says so (STATUSTEXT and log), and
-carries on from there.
+Both loops are built on one core, :meth:`Vehicle.advance_to`: step physics in whole steps up
+to a sim time, in batches of SERVICE_STEPS, and after each batch update the mission protocol
+and send the telemetry due (reading the link too when free-running).
+
+- Free-running (the default) keeps sim time at ``speedup`` x wall time: it advances to where
+  the wall clock says sim time is, reads the link, and sleeps in ``select`` until the next
+  batch that has telemetry due or a datagram arrives. When the machine cannot keep up it
+  never skips physics: it lets sim time fall behind, says so (STATUSTEXT and log), and
+  carries on.
+- Lockstep (``--lockstep``, sitl/lockstep.py) advances only when the ground station's clock
+  grants it: on each grant it first reads the link until it holds every message the ground
+  station says it sent (so what was sent before the grant is applied before it steps),
+  advances to the grant's end, sends the telemetry due and answers "ready" with how many
+  messages it sent. Nothing it does then depends on wall time, so a run repeats exactly.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import select
 import signal
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol.frames import geodetic_from_ned
+from protocol.mavlink import frame, new_codec
 from protocol.mavlink import mavlink as mav
-from protocol.mavlink import new_codec
 from protocol.scenario import Scenario
 from sitl.autopilot import Autopilot, ParamStore
+from sitl.command_repeats import CommandRepeats
 from sitl.commands import handle_message
 from sitl.environment import GasSensor, GustDisturbance, plume_from_section
+from sitl.guided_commands import TargetRate, TargetStamps
 from sitl.link import Link
 from sitl.mission_protocol import MissionProtocol
 from sitl.profile import DEFAULT, Profile
 from sitl.simulation import Simulation
 from sitl.telemetry import Telemetry
+
+if TYPE_CHECKING:
+    from sitl.lockstep import LockstepClient
 
 __all__ = ["Vehicle"]
 
@@ -35,7 +51,11 @@ log = logging.getLogger("plumefleet.sitl")
 
 MAX_LAG_S = 0.25  # wall seconds behind before sim time is allowed to slip
 LAG_REPORT_INTERVAL_S = 10.0
-STEPS_PER_SERVICE = 20  # service the socket at least every 20 physics steps
+SERVICE_STEPS = 10  # physics steps per batch: telemetry and the link are served between
+MAX_NAP_S = 0.05  # free-running: the longest select between two looks at the clock (wall s)
+HELLO_EVERY_S = 0.2  # lockstep: "here" again this often (wall s) until the first grant
+DRAIN_TIMEOUT_S = 0.5  # lockstep: a message the ground station sent that has not come
+#                        after this long (wall s) is taken as lost on the way
 
 
 class Vehicle:
@@ -92,19 +112,29 @@ class Vehicle:
         self._plume_hz: float | None = None
         sim = Simulation(initial_state=(*spawn_ned, *(0.0,) * 9))
         self.autopilot = Autopilot(sim, self.params, self.announce, profile.position_ready_s)
-        self.sensor = GasSensor(self.plume, seed=seed)
+        self.sensor = GasSensor(self.plume, seed=seed, response_s=scenario.sensor.response_s,
+                                threshold=scenario.sensor.threshold)  # fmt: skip
         self.telemetry = Telemetry(self)
         mission_path = params_path.with_suffix(".mission.json") if params_path else None
         self.missions = MissionProtocol(self, mission_path)
+        self.repeats = CommandRepeats()  # retried take-offs, relative yaws ... run once
+        self.target_stamps = TargetStamps()  # late setpoints ignored by their time stamp
+        self.target_rate = TargetRate()  # a setpoint flood cut to 50 Hz
         self.on_params_changed()
         self._stop = False
+        self.steps = 0  # physics steps since boot
+        self.sent = 0  # MAVLink messages sent since boot
+        self.received = 0  # MAVLink messages received since boot (bad ones too)
+        self._held: deque = deque()  # datagrams read but not yet decoded (lockstep draining)
+        self._written_off = 0  # lockstep: messages the ground station sent that never came
         for problem in self.params.load_problems:
             log.warning(problem)
 
     # -- services for handlers -----------------------------------------------------------------
     def send(self, msg) -> None:
         """Encode and send one message to every peer."""
-        self.link.send(msg.pack(self.codec))
+        self.sent += 1
+        self.link.send(frame(msg, self.codec))
 
     def announce(self, severity: int, text: str) -> None:
         """A STATUSTEXT to every peer and a log line."""
@@ -150,72 +180,155 @@ class Vehicle:
         """Ask the loop to end (signal handler)."""
         self._stop = True
 
-    def receive(self) -> None:
-        """Decode and act on every datagram waiting; nothing in them can stop the loop."""
-        for data, _addr, decoder in self.link.receive():
-            signing = decoder.signing
-            rejected_before = signing.reject_count + signing.badsig_count
-            try:
-                messages = decoder.parse_buffer(data) or []
-            except Exception:  # pymavlink raises on some malformed input even when robust
+    def receive(self, up_to: int | None = None) -> None:
+        """Decode and act on every datagram waiting, or only until ``up_to`` messages have
+        been received since boot (the rest wait for the next call); nothing in them can stop
+        the loop."""
+        arrived = self.link.receive()
+        self.counters["datagrams"] += len(arrived)  # what the link delivered (tests count it)
+        self._held.extend(arrived)
+        while self._held and (up_to is None or self.received < up_to):
+            data, _addr, decoder = self._held.popleft()
+            self._decode(data, decoder)
+
+    def _decode(self, data: bytes, decoder) -> None:
+        signing = decoder.signing
+        rejected_before = signing.reject_count + signing.badsig_count
+        try:
+            messages = decoder.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.counters["bad_data"] += 1
+            self.received += 1
+            decoder.buf = bytearray()
+            decoder.buf_index = 0
+            return
+        rejected = signing.reject_count + signing.badsig_count - rejected_before
+        self.counters["signing_rejected"] += rejected
+        self.received += rejected + len(messages)
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
-                decoder.buf = bytearray()
-                decoder.buf_index = 0
                 continue
-            rejected = signing.reject_count + signing.badsig_count - rejected_before
-            self.counters["signing_rejected"] += rejected
-            for msg in messages:
-                if msg.get_type() == "BAD_DATA":
-                    self.counters["bad_data"] += 1
-                    continue
-                self.counters["messages"] += 1
-                try:
-                    handle_message(self, msg)
-                except Exception:  # a handler bug must not take the vehicle down
-                    self.counters["handler_errors"] += 1
-                    log.exception("sysid %d: error handling %s", self.system_id, msg.get_type())
+            self.counters["messages"] += 1
+            try:
+                handle_message(self, msg)
+            except Exception:  # a handler bug must not take the vehicle down
+                self.counters["handler_errors"] += 1
+                log.exception("sysid %d: error handling %s", self.system_id, msg.get_type())
 
     def send_due_telemetry(self) -> None:
         for msg in self.telemetry.due(self.autopilot.time_s):
             self.send(msg)
 
-    def run(self) -> None:
-        """Fly until SIGINT/SIGTERM."""
+    def advance_to(self, t_s: float, read_link: bool) -> None:
+        """Step physics in whole steps up to sim time ``t_s`` (s since boot), in batches
+        that end on multiples of SERVICE_STEPS steps; after each batch read the link (if
+        ``read_link``), update the mission protocol and send the telemetry due."""
+        ap = self.autopilot
+        target = math.floor(t_s / ap.sim.dt + 1e-6)
+        while self.steps < target:
+            n = min(target - self.steps, SERVICE_STEPS - self.steps % SERVICE_STEPS)
+            ap.advance(n)
+            self.steps += n
+            if self.steps % SERVICE_STEPS == 0:
+                if read_link:
+                    self.receive()
+                self.missions.update()
+                self.send_due_telemetry()
+
+    def run(self, lockstep: LockstepClient | None = None) -> None:
+        """Fly until SIGINT/SIGTERM, free-running or on ``lockstep``'s grants."""
         signal.signal(signal.SIGTERM, self.stop)
         signal.signal(signal.SIGINT, self.stop)
-        ap = self.autopilot
-        dt = ap.sim.dt
+        how = "lockstep" if lockstep else f"speedup {self.speedup:g}"
+        log.info("sysid %d: up on %s, %s", self.system_id, self.link.kind, how)
+        try:
+            if lockstep is None:
+                self._run_free()
+            else:
+                self._run_lockstep(lockstep)
+        finally:
+            log.info("sysid %d: stopping at sim t=%.2f s; counters %s", self.system_id,
+                     self.autopilot.time_s, dict(self.counters))  # fmt: skip
+            if lockstep is not None:
+                lockstep.close()
+            self.link.close()
+
+    def _run_free(self) -> None:
+        """Sim time at ``speedup`` x wall time (see the module docstring)."""
+        dt = self.autopilot.sim.dt
         wall0 = time.monotonic()
-        sim0 = ap.time_s
+        sim0 = self.steps * dt
         last_lag_report = -LAG_REPORT_INTERVAL_S
-        log.info("sysid %d: up on %s, speedup %g", self.system_id, self.link.kind, self.speedup)
         while not self._stop:
-            target = sim0 + (time.monotonic() - wall0) * self.speedup
-            steps = 0
-            while ap.time_s + dt <= target + 1e-12 and steps < STEPS_PER_SERVICE:
-                ap.step()
-                steps += 1
-            behind_s = (target - ap.time_s) / self.speedup
-            if behind_s > MAX_LAG_S:
-                # cannot keep up: slow sim time rather than skip physics
+            now = time.monotonic()
+            target = sim0 + (now - wall0) * self.speedup
+            behind_s = (target - self.steps * dt) / self.speedup
+            if behind_s > MAX_LAG_S:  # cannot keep up: slow sim time rather than skip physics
                 wall0 += behind_s
+                target -= behind_s * self.speedup
                 self.counters["lag_events"] += 1
-                now = time.monotonic()
                 if now - last_lag_report > LAG_REPORT_INTERVAL_S:
                     last_lag_report = now
                     self.announce(
                         4, f"SITL: cannot keep up with speedup {self.speedup:g}, sim time slowed"
                     )
+            self.advance_to(target, read_link=True)
             self.receive()
-            self.missions.update()
-            self.send_due_telemetry()
-            if steps < STEPS_PER_SERVICE:
-                wait = max(0.0, (ap.time_s + dt - target) / self.speedup)
-                select.select(self.link.filenos(), [], [], min(wait, 0.05))
-        log.info(
-            "sysid %d: stopping at sim t=%.2f s; counters %s",
-            self.system_id,
-            ap.time_s,
-            dict(self.counters),
-        )
-        self.link.close()
+            batch_s = SERVICE_STEPS * dt
+            next_batch = (self.steps // SERVICE_STEPS + 1) * batch_s
+            due = self.telemetry.next_due_s  # nothing to send before it: nap to its batch
+            if math.isfinite(due):  # (a datagram still ends the nap; MAX_NAP_S bounds it)
+                next_batch = max(next_batch, math.ceil(due / batch_s - 1e-9) * batch_s)
+            wake = wall0 + (next_batch - sim0) / self.speedup
+            wait = min(max(0.0, wake - time.monotonic()), MAX_NAP_S)
+            select.select(self.link.filenos(), [], [], wait)
+
+    def _run_lockstep(self, clock: LockstepClient) -> None:
+        """On the ground station's grants (see the module docstring and protocol/bus.py).
+        Before the first grant it only reads the link (to learn where the ground station
+        is) and says it is here; at the first grant its clock joins the fleet's: the
+        fleet's time then is its own, so ``time_boot_ms`` still counts from its boot."""
+        dt = self.autopilot.sim.dt
+        offset: int | None = None  # fleet steps minus our steps
+        while not self._stop:
+            grant = clock.next_grant(HELLO_EVERY_S)
+            if grant is None:
+                if offset is None:
+                    self.receive()
+                    clock.ready(None, None, self.sent, self.received, self._linked())
+                continue
+            if offset is None:
+                offset = round(grant.from_s / dt) - self.steps
+            self._drain(grant.sent)
+            self.advance_to((round(grant.until_s / dt) - offset) * dt, read_link=False)
+            t_s = (self.steps + offset) * dt
+            clock.ready(grant.seq, t_s, self.sent, self.received, self._linked())
+
+    def _linked(self) -> bool:
+        """Whether our messages reach the ground station: it has spoken to us, or the
+        link sends unasked (udpout, a serial port)."""
+        return self.received > 0 or self.link.kind in ("udpout", "serial")
+
+    def _drain(self, expected: int | None) -> None:
+        """Lockstep: read the link until ``expected`` messages from the ground station have
+        been received since boot (None: it does not know us yet, take what is waiting); one
+        missing for DRAIN_TIMEOUT_S wall seconds is written off as lost on the way."""
+        if expected is None:
+            self.receive()
+            return
+        target = expected - self._written_off
+        deadline = time.monotonic() + DRAIN_TIMEOUT_S
+        while True:
+            self.receive(up_to=target)
+            if self.received >= target:
+                return
+            wait = deadline - time.monotonic()
+            if wait <= 0.0:
+                missing = target - self.received
+                self._written_off += missing
+                self.counters["lockstep_lost"] += missing
+                log.warning("sysid %d: %d message(s) from the ground station never came",
+                            self.system_id, missing)  # fmt: skip
+                return
+            select.select(self.link.filenos(), [], [], wait)

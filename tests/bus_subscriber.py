@@ -4,7 +4,8 @@ Usage: python bus_subscriber.py ENDPOINT RESULT.json TIMEOUT_S
 
 Connects to ENDPOINT (peer mode, multicast scouting off), records which vehicles sent
 state and every key seen, waits for the mission summary to be put, then asks the
-``mission/summary`` queryable for it and writes everything to RESULT.json.
+``mission/summary`` queryable for it (and ``mission/scenario``'s, when it connected after the
+scenario was put) and writes everything to RESULT.json.
 """
 
 import json
@@ -51,8 +52,18 @@ if summary_put.wait(timeout_s):
     for reply in session.get(f"plumefleet/{fleet[0]}/mission/summary", timeout=5.0):
         if reply.ok is not None:
             queried = json.loads(reply.ok.payload.to_string())
+scenario_queried = None  # a subscriber that connected after the scenario's put asks for it
+if "mission/scenario" not in keys and fleet:
+    for reply in session.get(f"plumefleet/{fleet[0]}/mission/scenario", timeout=5.0):
+        if reply.ok is not None:
+            scenario_queried = json.loads(reply.ok.payload.to_string())
 with lock:
-    result = {"states": states, "keys": keys, "queried_summary": queried}
+    result = {
+        "states": states,
+        "keys": keys,
+        "queried_summary": queried,
+        "queried_scenario": scenario_queried,
+    }
 with open(result_path, "w") as f:
     json.dump(result, f)
 session.close()

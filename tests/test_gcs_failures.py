@@ -175,18 +175,30 @@ def test_a_refused_take_off_fails_the_mission(tmp_path, scenario):
                    "vehicle 1: takeoff refused: Takeoff: altitude above FENCE_ALT_MAX")  # fmt: skip
 
 
-def test_all_vehicles_lost_mid_search(tmp_path, scenario):
+def _mid_search(tmp_path: Path, scenario: Path, interrupt, *gcs_args: str):
+    """Fly the scenario's sitls until iteration 3, call ``interrupt(gcs, sitls)``, and return
+    the GCS process and its stderr once it has ended; every process is stopped after."""
     sitls = _sitls(tmp_path, scenario)
+    gcs = None
     try:
-        gcs = _gcs(tmp_path, scenario, [f"udpout:127.0.0.1:{s.port}" for s in sitls])
+        gcs = _gcs(tmp_path, scenario, [f"udpout:127.0.0.1:{s.port}" for s in sitls], *gcs_args)
         _wait_for(gcs, "iteration    3/", 180)
-        for s in sitls:
-            os.kill(s.proc.pid, signal.SIGKILL)
-        err = _finish(gcs, 60)
+        interrupt(gcs, sitls)
+        return gcs, _finish(gcs, 60)
     finally:
-        stop_process(gcs)
+        if gcs is not None:
+            stop_process(gcs)
         for s in sitls:
             s.close()
+
+
+def _kill_all(_gcs, sitls) -> None:
+    for s in sitls:
+        os.kill(s.proc.pid, signal.SIGKILL)
+
+
+def test_all_vehicles_lost_mid_search(tmp_path, scenario):
+    gcs, err = _mid_search(tmp_path, scenario, _kill_all)
     summary = _assert_failed(gcs, err, tmp_path / "out", "no heartbeat for")
     assert summary["failure"].startswith(("all vehicles lost", "fewer than 2 vehicles remain"))
     assert summary["iterations"] >= 3
@@ -194,17 +206,8 @@ def test_all_vehicles_lost_mid_search(tmp_path, scenario):
 
 
 def test_ctrl_c_writes_the_summary_and_exits_1(tmp_path, scenario):
-    sitls = _sitls(tmp_path, scenario)
-    try:
-        gcs = _gcs(tmp_path, scenario, [f"udpout:127.0.0.1:{s.port}" for s in sitls],
-                   "--sensor", "model")  # fmt: skip
-        _wait_for(gcs, "iteration    3/", 180)
-        gcs.send_signal(signal.SIGINT)
-        err = _finish(gcs, 60)
-    finally:
-        stop_process(gcs)
-        for s in sitls:
-            s.close()
+    gcs, err = _mid_search(tmp_path, scenario, lambda gcs, _sitls: gcs.send_signal(signal.SIGINT),
+                           "--sensor", "model")  # fmt: skip
     summary = _assert_failed(gcs, err, tmp_path / "out", "interrupted (SIGINT)")
     assert summary["iterations"] >= 3 and summary["sensor"] == "model"
     assert (tmp_path / "out" / "samples.csv").read_text().count("\n") > 3

@@ -138,7 +138,10 @@ def test_a_separate_subscriber_hears_every_vehicle_and_queries_the_summary(live_
     assert sorted(sub["states"]) == sorted(summary["vehicles"])
     assert min(sub["states"].values()) > 100  # 10 Hz over the whole mission
     assert sub["keys"]["mission/state"] == summary["iterations"]
-    assert {"events", "mission/scenario", "vehicle/1/samples"} <= set(sub["keys"])
+    assert {"events", "vehicle/1/samples"} <= set(sub["keys"])
+    # the scenario is put once at the start: heard, or (connected later) asked for
+    heard = "mission/scenario" in sub["keys"]
+    assert heard or sub["queried_scenario"]["scenario"]["search"], sub["keys"]
     queried = sub["queried_summary"]
     assert queried is not None, "the mission/summary queryable did not answer"
     assert queried["version"] == 1

@@ -16,6 +16,9 @@ from gcs.live.recording_reader import read_recording
 from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
+# these runs use the default bus port (tcp/127.0.0.1:7447): one xdist worker runs them all
+pytestmark = pytest.mark.xdist_group("default_bus")
+
 SMALL = """
 [fleet]
 start_ned = [[1.0, 20.0, -25.0], [1.0, -15.0, -12.0], [1.0, 8.0, -35.0]]

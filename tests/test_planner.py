@@ -145,7 +145,7 @@ def test_fit_can_also_recover_the_sigmas():
     truth = GaussianPlume(sigma_y=25.0, sigma_z=15.0)
     rng = np.random.default_rng(2)
     pts = np.column_stack([np.ones(300), rng.uniform(-60, 60, 300), rng.uniform(-60, -2, 300)])
-    est = fit_source(pts, truth.concentration_grid(pts), GaussianPlume(), LO, HI, fit_sigmas=True)
+    est = fit_source(pts, truth.concentration_grid(pts), GaussianPlume(), LO, HI, unknown=["sigma"])
     assert (est.sigma_y, est.sigma_z) == (
         pytest.approx(25.0, rel=1e-3),
         pytest.approx(15.0, rel=1e-3),

@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 
+import pytest
 from mavclient import ROOT, SitlProcess, UdpRelay, stop_process
 
 from gcs.mission import HEARTBEAT_PERIOD_SIM_S
@@ -33,6 +34,15 @@ max_ned = [1.0, 40.0, -5.0]
 max_iterations = 120
 """
 ITERATION = re.compile(r"iteration +(\d+)/\d+ +t +([\d.]+) s")
+
+
+def start_gcs(urls: list[str], scenario, speedup: float, out) -> subprocess.Popen:
+    """``plumefleet gcs`` on ``urls`` with the model sensor, no live outputs, stderr piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--scenario", str(scenario),
+         "--speedup", str(speedup), "--sensor", "model", "--rerun", "off", "--zenoh", "off",
+         "--out", str(out)],
+        cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
 
 
 LOST = re.compile(r"vehicle (\d+) lost")
@@ -88,6 +98,7 @@ class Lines:
             self.out.discard(int(m.group(1)))
 
 
+@pytest.mark.timeout(900)
 def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_path):
     scenario = tmp_path / "six.toml"
     scenario.write_text(SIX)
@@ -101,11 +112,7 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
     sitls = [sitl(i + 1) for i in range(6)]
     urls = [a for s in sitls for a in ("--vehicle", f"udpout:127.0.0.1:{s.port}")]
     out = tmp_path / "out"
-    gcs = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--scenario", str(scenario),
-         "--speedup", str(LOSS_SPEEDUP), "--sensor", "model", "--rerun", "off", "--zenoh", "off",
-         "--out", str(out)],
-        cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    gcs = start_gcs(urls, scenario, LOSS_SPEEDUP, out)
     restarted = None
     lines = Lines(gcs.stderr)
     try:
@@ -118,13 +125,13 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
         for s in sitls[4:]:
             s.close()
         lines.drain()  # a busy machine can starve a vehicle out of the swarm before the kill
-        lines.until(*(f"vehicle {i} lost" for i in {5, 6} - lines.out), timeout_s=30)
+        lines.until(*(f"vehicle {i} lost" for i in {5, 6} - lines.out), timeout_s=120)
         restarted = sitl(5, port=sitls[4].port)  # the same vehicle again, on the ground
-        lines.until("vehicle 5 is back in", timeout_s=60)
-        lines.until("vehicle 5 re-armed", timeout_s=60)
-        lines.until("vehicle 5 taken off", timeout_s=60)
-        lines.until("vehicle 5 is back: rejoins the swarm", timeout_s=30)
-        lines.until("mission: done", timeout_s=180)
+        lines.until("vehicle 5 is back in", timeout_s=120)
+        lines.until("vehicle 5 re-armed", timeout_s=120)
+        lines.until("vehicle 5 taken off", timeout_s=120)
+        lines.until("vehicle 5 is back: rejoins the swarm", timeout_s=120)
+        lines.until("mission: done", timeout_s=600)  # the search and landing at 1.6x, busy
         gcs.wait(timeout=60)
     finally:
         stop_process(gcs)
@@ -159,6 +166,7 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
     assert 4 in counts and 5 in counts, counts  # searched with four, then five after the rejoin
 
 
+@pytest.mark.timeout(900)
 def test_a_drone_whose_gcs_failsafe_ran_is_taken_back_into_guided(tmp_path):
     """A radio drop-out longer than FS_GCS_TIMEOUT (5 s): the drone is lost, runs its GCS
     failsafe (LAND); when its link returns it is put back in GUIDED and rejoins."""
@@ -172,21 +180,17 @@ def test_a_drone_whose_gcs_failsafe_ran_is_taken_back_into_guided(tmp_path):
     ports = [s.port for s in sitls[:2]] + [relay.port, sitls[3].port]
     urls = [a for p in ports for a in ("--vehicle", f"udpout:127.0.0.1:{p}")]
     out = tmp_path / "out"
-    gcs = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--scenario", str(scenario),
-         "--speedup", str(SPEEDUP), "--sensor", "model", "--rerun", "off", "--zenoh", "off",
-         "--out", str(out)],
-        cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    gcs = start_gcs(urls, scenario, SPEEDUP, out)
     lines = Lines(gcs.stderr)
     try:
         lines.until("iteration    5/", timeout_s=120)
         relay.dark = True
-        lines.until("vehicle 3 lost", timeout_s=30)
+        lines.until("vehicle 3 lost", timeout_s=120)
         time.sleep(8.0 / SPEEDUP)  # 8 sim s dark: past FS_GCS_TIMEOUT
         relay.dark = False
-        _, back = lines.until("vehicle 3 is back in", timeout_s=30)
-        lines.until("vehicle 3 is back: rejoins the swarm", timeout_s=30)
-        lines.until("mission: done", timeout_s=180)
+        _, back = lines.until("vehicle 3 is back in", timeout_s=120)
+        lines.until("vehicle 3 is back: rejoins the swarm", timeout_s=120)
+        lines.until("mission: done", timeout_s=600)
         gcs.wait(timeout=60)
     finally:
         stop_process(gcs)

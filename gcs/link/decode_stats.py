@@ -103,6 +103,15 @@ class DecodeStats:
         """Pieces of bad data dropped (unknown ids not included)."""
         return sum(self.bad.values())
 
+    def to_json(self) -> dict[str, Any]:
+        """The counts for summary.json: ``malformed`` (pieces of bad data), ``bad_data`` (by
+        cause) and ``unknown_ids`` (message id: count)."""
+        return {
+            "malformed": self.malformed,
+            "bad_data": dict(self.bad.most_common()),
+            "unknown_ids": {str(i): n for i, n in sorted(self.unknown_ids.items())},
+        }
+
     def report(self) -> str | None:
         """One line for the log at close, or None when everything decoded."""
         parts = []

@@ -16,12 +16,13 @@ import numpy as np
 from gcs.link.clock import MissionClock
 from gcs.link.transport import Address, Transport, open_transport
 from gcs.link.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
-from protocol.mavlink import gcs_heartbeat, new_codec
+from protocol.mavlink import frame, gcs_heartbeat, new_codec
 from protocol.mavlink import mavlink as mav
 
 __all__ = ["Fleet"]
 
 GCS_SYSID = 255
+WAKE_PERIOD_WALL_S = 0.1  # a udpout peer not heard yet is heart-beaten this often (wall s)
 
 log = logging.getLogger("plumefleet.gcs")
 
@@ -48,14 +49,37 @@ class Fleet:
         self.on_vehicle = on_vehicle
         self._arrived = asyncio.Event()
         self._heartbeat_task: asyncio.Task | None = None
+        self._wake_task: asyncio.Task | None = None
+        # lockstep (gcs/link/lockstep.py): every message arriving goes here instead, and the
+        # barrier hands them to deliver() in a fixed order
+        self.inbox: Callable[[Any, Address, Transport], None] | None = None
+        # the system ids the mission flies, once it has chosen them: only their clocks time the
+        # mission (a stranger's heartbeat makes a VehicleLink, never a say in sim time)
+        self.members: set[int] | None = None
 
     async def open(self, urls: list[str]) -> None:
-        """Open every vehicle URL and start heart-beating."""
-        for url in urls:
-            self.transports.append(await open_transport(url, self._route, self.signing_key))
-        self._heartbeat_task = asyncio.get_running_loop().create_task(self._heartbeats())
+        """Open every vehicle URL and start heart-beating. If one cannot be opened (or the
+        caller is cancelled meanwhile), those already open are closed before the error goes
+        on: none is left for the garbage collector after its event loop has closed."""
+        try:
+            for url in urls:
+                self.transports.append(await open_transport(url, self._route, self.signing_key))
+        except BaseException:
+            self.close()
+            raise
+        loop = asyncio.get_running_loop()
+        self._heartbeat_task = loop.create_task(self._heartbeats())
+        self._wake_task = loop.create_task(self._wake_until_heard())
 
     def _route(self, msg: Any, addr: Address, transport: Transport) -> None:
+        if self.inbox is not None:
+            self.inbox(msg, addr, transport)
+        else:
+            self.deliver(msg, addr, transport)
+
+    def deliver(self, msg: Any, addr: Address, transport: Transport) -> None:
+        """Hand one message to its vehicle (made when its first HEARTBEAT comes); its
+        time_boot_ms, if it has one, goes to the clock."""
         sysid = msg.get_srcSystem()
         if sysid == GCS_SYSID:
             return
@@ -71,16 +95,35 @@ class Fleet:
             self._arrived.set()
         vehicle.address = addr  # a vehicle that reconnects from a new port is followed
         vehicle.transport = transport
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None and (self.members is None or sysid in self.members):
+            self.clock.observe(sysid, boot_ms / 1000.0)
         vehicle.handle(msg)
 
+    def wake(self) -> None:
+        """A heartbeat to every ``udpout`` peer: wakes vehicles that wait to be talked to."""
+        for transport in self.transports:
+            if transport.kind == "udpout":
+                transport.send(frame(gcs_heartbeat(), self.encoder))
+
+    async def _wake_until_heard(self) -> None:
+        """Heart-beat every ``udpout`` peer not heard from yet each WAKE_PERIOD_WALL_S of
+        wall time: a vehicle still starting drops the first heartbeats (its port is not
+        bound yet), and at 1 Hz it would be heard up to a heartbeat period late."""
+        while waiting := [t for t in self.transports if t.kind == "udpout" and not t.heard]:
+            for transport in waiting:
+                transport.send(frame(gcs_heartbeat(), self.encoder))
+            await asyncio.sleep(WAKE_PERIOD_WALL_S)
+
     async def _heartbeats(self) -> None:
+        """1 Hz of nominal sim time on the clock's ``wall()`` base (wall time free-running,
+        sim time in lockstep): the vehicles' GCS failsafes must not depend on how well the
+        mission's time is estimated from their clocks."""
         while True:
-            for transport in self.transports:
-                if transport.kind == "udpout":  # wake vehicles that wait to be talked to
-                    transport.send(gcs_heartbeat().pack(self.encoder))
+            self.wake()
             for vehicle in self.vehicles.values():
                 vehicle.send_heartbeat()
-            await self.clock.sleep(1.0)
+            await self.clock.pause(1.0 / self.clock.speedup)
 
     async def wait_for(self, count: int, timeout_wall_s: float) -> None:
         """Wait until ``count`` vehicles have heart-beaten (or the timeout passes)."""
@@ -97,8 +140,9 @@ class Fleet:
         return np.array([self.vehicles[s].position_ned for s in sysids], dtype=float)
 
     def close(self) -> None:
-        if self._heartbeat_task is not None:
-            self._heartbeat_task.cancel()
+        for task in (self._heartbeat_task, self._wake_task):
+            if task is not None:
+                task.cancel()
         for transport in self.transports:
             report = transport.stats.report()
             if report:

@@ -4,7 +4,8 @@
 may carry many vehicles), on one asyncio loop.
 
 Every transport decodes what arrives with one MAVLink decoder per remote address (so one
-peer's garbage never corrupts another's stream) and hands each message to ``on_message``
+peer's garbage never corrupts another's stream; gcs/link/frame_decoder.py, pymavlink's
+parser behind a fast path for whole plain frames) and hands each message to ``on_message``
 with the address it came from. Binds to 127.0.0.1 unless the URL names another host.
 A frame split across reads decodes whole (the decoder keeps the partial frame). What the
 decoders drop is counted by cause in ``Transport.stats`` and logged at close; bytes outside
@@ -15,16 +16,21 @@ dialect lacks are told apart there, see gcs/link/decode_stats.py for what each c
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
+import socket
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
 from gcs.link.decode_stats import DecodeStats
+from gcs.link.frame_decoder import FrameDecoder
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
 
 __all__ = ["Transport", "TransportError", "open_transport"]
 
 MAX_SERIAL_PENDING_BYTES = 65536  # written when the port takes it; past this frames are dropped
+UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # see _widen_receive_buffer
 SERIAL_RETRY_S = 0.5  # after a failed read, the port is read again this much later
 
 Address = tuple[str, int]
@@ -52,25 +58,30 @@ class Transport:
         self._reader_task: asyncio.Task | None = None
         self._serial: _SerialPort | None = None
         self.baud: int | None = None
+        self.heard = False  # a message has been decoded from this link
+        self.sent_to: Counter[Address | None] = Counter()  # messages sent, by address
 
     def feed(self, data: bytes, addr: Address) -> None:
         decoder = self.decoders.get(addr)
         if decoder is None:
-            decoder = self.decoders[addr] = new_codec(255, 190, self.signing_key)
+            codec = new_codec(255, 190, self.signing_key)
+            decoder = self.decoders[addr] = FrameDecoder(codec)
         try:
-            messages = decoder.parse_buffer(data) or []
+            messages = decoder.parse(data)
         except Exception:  # pymavlink can raise on malformed input even when robust
             self.stats.decoder_failed()
-            decoder.buf = bytearray()
-            decoder.buf_index = 0
+            decoder.codec.buf = bytearray()
+            decoder.codec.buf_index = 0
             return
         for msg in messages:
             if self.stats.accept(msg, addr):
+                self.heard = True
                 self.on_message(msg, addr, self)
 
     def send(self, data: bytes, addr: Address | None = None) -> None:
         """Send to ``addr`` (the vehicle's address) or the URL's own peer."""
         target = addr or self.default_peer
+        self.sent_to[target] += 1
         if self._udp is not None and target is not None:
             self._udp.sendto(data, target)
         elif self._writer is not None:
@@ -120,7 +131,7 @@ async def open_transport(
                 lambda: _Datagrams(transport), local_addr=(host, port)
             )
         elif kind == "udpout":
-            local = (LOOPBACK, 0) if host in (LOOPBACK, "localhost") else ("", 0)
+            local = (LOOPBACK, 0) if host in (LOOPBACK, "localhost") else _local_toward(host, port)
             udp, _ = await loop.create_datagram_endpoint(
                 lambda: _Datagrams(transport), local_addr=local
             )
@@ -133,7 +144,27 @@ async def open_transport(
     except OSError as exc:
         raise TransportError(f"cannot open {url}: {exc.strerror or exc}") from None
     transport._udp = udp  # type: ignore[assignment]
+    _widen_receive_buffer(udp.get_extra_info("socket"))
     return transport
+
+
+def _widen_receive_buffer(sock: Any) -> None:
+    """Ask for UDP_RECEIVE_BUFFER_BYTES of receive buffer (the kernel caps it at
+    net.core.rmem_max; Linux's default is 208 KiB, about 200 small datagrams): a busy machine
+    can starve the event loop for a second, and a fleet's telemetry (or an attack's
+    datagrams, tests/test_fuzz.py) must wait in the kernel, not be dropped there."""
+    with contextlib.suppress(OSError):  # else the default buffer stays
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+
+
+def _local_toward(host: str, port: int) -> Address:
+    """The address of this machine's interface that routes to ``host`` (port 0: any), so a
+    ``udpout`` to another host listens on that one interface only (the vehicle answers
+    there), not on every one. Raises OSError when ``host`` is unknown or unreachable."""
+    family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    with socket.socket(family, socket.SOCK_DGRAM) as probe:
+        probe.connect(address)  # no packet is sent: this only asks the routing table
+        return probe.getsockname()[0], 0
 
 
 async def _read_stream(transport: Transport, reader: asyncio.StreamReader, addr: Address):

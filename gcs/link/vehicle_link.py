@@ -23,7 +23,7 @@ from gcs.link.link_budget import BudgetPlan, TargetPacer
 from gcs.link.param_codec import encodes_bytewise, param_value_as_float
 from gcs.link.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
-from protocol.mavlink import gcs_heartbeat
+from protocol.mavlink import frame, gcs_heartbeat
 from protocol.mavlink import mavlink as mav
 
 __all__ = [
@@ -39,7 +39,10 @@ __all__ = [
 log = logging.getLogger("plumefleet.gcs")
 
 ACK_TIMEOUT_WALL_S = 1.0
-COMMAND_RETRIES = 3
+COMMAND_RETRIES = 3  # tries again at least this often ...
+COMMAND_TIMEOUT_SIM_S = 30.0  # ... and until this long has passed: a radio drop-out outlasts 3
+DUPLICATE_WINDOW = 128  # datagrams: a copy of one of a vehicle's last 128 is a duplicate
+REBOOT_GAP_S = 10.0  # a position this much older than the held one: the vehicle restarted
 ORIGIN_TIMEOUT_SIM_S = 120.0  # an ArduCopter sets its EKF origin some 30 sim s after boot
 ORIGIN_RETRY_SIM_S = 2.0
 VERSION_WAIT_WALL_S = 1.0
@@ -158,6 +161,11 @@ class VehicleLink:
         self.sensor_model = None  # a plume: sample it at reported positions (--sensor model)
         self._model_next_t = 0.0
         self.sensor_rate_hz = 5.0
+        self.command_retries = 0  # COMMAND_LONGs sent again for want of an ACK
+        self.last_attempts = 0  # how many copies the last command() sent
+        self.duplicates = 0  # datagrams received twice (a radio's duplicate), ignored
+        self._recent: deque[bytes] = deque(maxlen=DUPLICATE_WINDOW)
+        self._recent_set: set[bytes] = set()
         # link budget (gcs/link/link_budget.py, set by budget_vehicles at configure): planned
         # stream rates, and the pacing of targets; None on links without a budget
         self.budget: BudgetPlan | None = None
@@ -165,7 +173,12 @@ class VehicleLink:
 
     # -- receiving ---------------------------------------------------------------------------
     def handle(self, msg: Any) -> None:
-        """Update state from one message of this vehicle."""
+        """Update state from one message of this vehicle; a duplicated datagram (the same
+        bytes, sequence number included, as one of the last DUPLICATE_WINDOW) is ignored, so
+        a copy of an old COMMAND_ACK never answers a newer command."""
+        if self._duplicate(msg.get_msgbuf()):
+            self.duplicates += 1
+            return
         kind = msg.get_type()
         st = self.state
         if kind == "HEARTBEAT":
@@ -177,6 +190,9 @@ class VehicleLink:
             st.system_status = msg.system_status
             st.heartbeat_wall = self.clock.wall()
         elif kind == "LOCAL_POSITION_NED":
+            t = msg.time_boot_ms / 1000.0
+            if st.position_t - REBOOT_GAP_S < t < st.position_t:
+                return  # overtaken on the way by a newer one
             st.position_local = (msg.x, msg.y, msg.z)
             st.velocity_ned = (msg.vx, msg.vy, msg.vz)
             st.position_t = msg.time_boot_ms / 1000.0
@@ -185,7 +201,8 @@ class VehicleLink:
             if self.sensor_model is not None and st.position_t >= self._model_next_t:
                 self._model_next_t = st.position_t + 1.0 / self.sensor_rate_hz
                 pos = self.position_ned
-                self._add_sample(st.position_t, self.sensor_model.concentration(*pos))
+                value = self.sensor_model.concentration_at(pos, st.position_t)  # at its sim time
+                self._add_sample(st.position_t, float(value))
         elif kind == "ATTITUDE":
             st.attitude_rpy = (msg.roll, msg.pitch, msg.yaw)
             st.attitude_t = msg.time_boot_ms / 1000.0
@@ -226,19 +243,33 @@ class VehicleLink:
             self._texts_seen += 1
             self.statustexts.append((self._texts_seen, text.rstrip("\x00")))
 
+    def _duplicate(self, raw: bytes) -> bool:
+        """``raw`` equals one of the last DUPLICATE_WINDOW datagrams received (the vehicle's
+        sequence number wraps after 256 sent, more than 128 received)."""
+        raw = bytes(raw)
+        if raw in self._recent_set:
+            return True
+        if len(self._recent) == self._recent.maxlen:
+            self._recent_set.discard(self._recent[0])
+        self._recent.append(raw)
+        self._recent_set.add(raw)
+        return False
+
     def _add_sample(self, t: float, value: float) -> None:
         """A reading at vehicle time ``t``: placed where the vehicle was then (its last
-        reported position moved on by its velocity)."""
+        reported position moved on by its velocity), kept at the mission's sim time (the
+        time of samples.csv and of the progress lines)."""
         st = self.state
         if st.position_local is None:
             return
         lead = t - st.position_t
         local = tuple(p + v * lead for p, v in zip(st.position_local, st.velocity_ned, strict=True))
         pos = tuple(a + b for a, b in zip(local, self.offset_ned, strict=True))
-        self.readings.append(GasSample(t, pos, value))  # type: ignore[arg-type]
+        sample = GasSample(self.clock.mission_time(self.sysid, t), pos, value)  # type: ignore[arg-type]
+        self.readings.append(sample)
         if not math.isfinite(value):
             return  # kept in readings only, for the sensor health check
-        self.samples.append(GasSample(t, pos, value))  # type: ignore[arg-type]
+        self.samples.append(sample)
         self.state.concentration = value
         self.state.concentration_t = t
 
@@ -268,27 +299,40 @@ class VehicleLink:
 
     # -- sending -----------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
-        self.transport.send(msg.pack(self.encoder), self.address)
+        self.transport.send(frame(msg, self.encoder), self.address)
 
     def send_heartbeat(self) -> None:
         self.send(gcs_heartbeat())
 
-    async def command(self, command: int, *params: float, retries: int = COMMAND_RETRIES) -> int:
-        """COMMAND_LONG with retries; returns the MAV_RESULT or raises CommandFailed when
-        no acknowledgement comes."""
+    async def command(
+        self, command: int, *params: float, retries: int = COMMAND_RETRIES,
+        timeout_sim_s: float = COMMAND_TIMEOUT_SIM_S,
+    ) -> int:  # fmt: skip
+        """COMMAND_LONG, sent again every ACK_TIMEOUT_WALL_S until acknowledged: at least
+        ``retries`` times and until ``timeout_sim_s`` have passed, ``confirmation`` counting
+        the copies (a vehicle runs a copy of a non-idempotent command once: see
+        sitl/command_repeats.py). Returns the MAV_RESULT; CommandFailed when no ACK came."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         loop = asyncio.get_running_loop()
-        for attempt in range(retries + 1):
+        deadline = self.clock.now() + timeout_sim_s
+        attempt = 0
+        self.last_attempts = 0
+        while attempt <= retries or self.clock.now() < deadline:
             fut = loop.create_future()
             self._acks[command] = fut
-            self.send(mav.MAVLink_command_long_message(self.sysid, 1, command, attempt, *p))
+            self.send(mav.MAVLink_command_long_message(self.sysid, 1, command, min(attempt, 255),
+                                                       *p))  # fmt: skip
+            self.command_retries += attempt > 0
+            attempt += 1
+            self.last_attempts = attempt
             try:
-                return await asyncio.wait_for(fut, ACK_TIMEOUT_WALL_S)
+                return await self.clock.wait_for(fut, ACK_TIMEOUT_WALL_S)
             except TimeoutError:
                 continue
             finally:
                 self._acks.pop(command, None)
-        raise CommandFailed(f"vehicle {self.sysid}: no COMMAND_ACK for command {command}")
+        raise CommandFailed(f"vehicle {self.sysid}: no COMMAND_ACK for command {command} "
+                            f"in {attempt} tries")  # fmt: skip
 
     def reason(self, since: int, result: int) -> str:
         """Why a command sent when ``since`` STATUSTEXTs had arrived got ``result``: the
@@ -305,7 +349,7 @@ class VehicleLink:
         since = self._texts_seen
         result = await self.command(command, *params)
         if result != mav.MAV_RESULT_ACCEPTED and self._texts_seen == since:
-            await asyncio.sleep(REASON_GRACE_WALL_S)  # a STATUSTEXT queued behind the ACK
+            await self.clock.pause(REASON_GRACE_WALL_S)  # a STATUSTEXT queued behind the ACK
         return result, self.reason(since, result)
 
     async def command_ok(self, command: int, *params: float, what: str) -> None:
@@ -317,9 +361,10 @@ class VehicleLink:
     async def request_streams(self, streams: tuple[Stream, ...], warn: Warn) -> None:
         """Ask for each stream at its rate (a real ArduCopter streams nothing until asked).
 
-        Every stream is asked for; then the needed ones refused or unanswered raise
-        CommandFailed naming the vehicle, each stream and the vehicle's reason. An optional
-        one refused is reported through ``warn`` (naming vehicle, stream and reason)."""
+        Every stream is asked for; then the needed ones refused raise CommandFailed naming
+        the vehicle, each stream and the vehicle's reason. An optional one refused is
+        reported through ``warn`` (naming vehicle, stream and reason). One not answered
+        within the command's deadline raises at once: the link is down."""
         if self.budget is not None:
             streams = self._budgeted(streams)
         refused = []
@@ -331,8 +376,8 @@ class VehicleLink:
                     msg_id,
                     1e6 / stream.rate_hz if stream.rate_hz > 0 else -1,  # -1: off
                 )
-            except CommandFailed as exc:
-                result, reason = None, str(exc)
+            except CommandFailed as exc:  # unanswered until the deadline: the link is down
+                raise CommandFailed(f"{exc} (stream {stream.name})") from None
             if result == mav.MAV_RESULT_ACCEPTED:
                 continue
             if stream.rate_hz <= 0:  # asked to stop a stream the vehicle does not have: fine
@@ -380,7 +425,7 @@ class VehicleLink:
                 why = "request not acknowledged"
             wait_wall_s = ORIGIN_RETRY_SIM_S / self.clock.speedup
             try:
-                await asyncio.wait_for(self._origin_seen.wait(), wait_wall_s)
+                await self.clock.wait_for(self._origin_seen.wait(), wait_wall_s)
             except TimeoutError:
                 continue
 
@@ -390,13 +435,16 @@ class VehicleLink:
         its heartbeat's autopilot type instead."""
         try:
             result = await self.command(
-                mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, retries=1
+                mav.MAV_CMD_REQUEST_MESSAGE,
+                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                retries=1,
+                timeout_sim_s=0.0,
             )
         except CommandFailed:
             return
         if result == mav.MAV_RESULT_ACCEPTED:
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._version_seen.wait(), VERSION_WAIT_WALL_S)
+                await self.clock.wait_for(self._version_seen.wait(), VERSION_WAIT_WALL_S)
 
     async def read_param(self, name: str, timeout_wall_s: float = 2.0) -> float:
         """A parameter's value as a float, whatever its type and the vehicle's encoding
@@ -408,7 +456,7 @@ class VehicleLink:
             for _ in range(COMMAND_RETRIES + 1):
                 self.send(mav.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1))
                 try:
-                    return await asyncio.wait_for(asyncio.shield(fut), timeout_wall_s)
+                    return await self.clock.wait_for(asyncio.shield(fut), timeout_wall_s)
                 except TimeoutError:
                     continue
         finally:
@@ -427,7 +475,10 @@ class VehicleLink:
         deadline = self.clock.now() + timeout_sim_s
         wait = 1.0
         while True:
-            result, reason = await self.command_result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            try:
+                result, reason = await self.command_result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            except CommandFailed as exc:  # no ACK: a radio drop-out; the deadline decides
+                result, reason = None, str(exc)
             if result == mav.MAV_RESULT_ACCEPTED:
                 return
             if self.clock.now() > deadline:
@@ -439,8 +490,15 @@ class VehicleLink:
             wait = min(wait * 2.0, 8.0)
 
     async def takeoff(self, altitude_m: float) -> None:
-        await self.command_ok(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m,
-                              what="takeoff")  # fmt: skip
+        """NAV_TAKEOFF to ``altitude_m`` above home. A stock ArduCopter refuses a retried
+        take-off once the first copy has lifted it off ("can't takeoff again"): a refusal
+        after retries while the vehicle reports itself in the air counts as done."""
+        result, reason = await self.command_result(
+            mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)  # fmt: skip
+        in_air = (mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR)
+        retried_in_air = self.last_attempts > 1 and self.state.landed_state in in_air
+        if result != mav.MAV_RESULT_ACCEPTED and not (retried_in_air and self.state.armed):
+            raise CommandFailed(f"vehicle {self.sysid}: takeoff refused: {reason}")
 
     def goto(self, position_ned: tuple[float, float, float], yaw_rad: float | None = None) -> None:
         """Fly to a mission-frame position (SET_POSITION_TARGET_LOCAL_NED, fire and forget;

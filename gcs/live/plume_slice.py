@@ -20,7 +20,7 @@ class PlumeSlice:
     """A grid of the field on one plane of the search volume.
 
     vertices_ned : (rows*cols, 3) m, mission frame; triangles : (k, 3) vertex indices;
-    concentration : (rows*cols,) the plume's value at each vertex (unit of Q);
+    concentration : (rows*cols,) the plume's (time-averaged) value at each vertex (unit of Q);
     axis : the axis (0 n, 1 e, 2 d) the plane is normal to, at ``level`` m.
     """
 
@@ -45,7 +45,8 @@ def colour_ramp(values: np.ndarray) -> np.ndarray:
 def plume_slice(scenario: Scenario, cells: int = 80) -> PlumeSlice:
     """The field on the search volume's plane: the flat axis when the volume is a plane
     (the thesis' vertical search plane), else the horizontal plane through the true maximum.
-    The grid lines pass through the true maximum, so the slice's peak is that maximum."""
+    The grid lines pass through the true maximum, so the slice's peak is that maximum. For
+    an unsteady plume the field is its time average (the filaments are drawn live)."""
     lo = np.array(scenario.search.min_ned)
     hi = np.array(scenario.search.max_ned)
     plume = plume_from_section(scenario.plume)
@@ -66,4 +67,4 @@ def plume_slice(scenario: Scenario, cells: int = 80) -> PlumeSlice:
     a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
     c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     triangles = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return PlumeSlice(vertices, triangles, plume.concentration_grid(vertices), axis, level)
+    return PlumeSlice(vertices, triangles, plume.mean_concentration(vertices), axis, level)

@@ -14,7 +14,11 @@ right-handed, so altitude points up in the 3D view):
   are drawn in the ``world`` frame, not the drone's.
 - ``world/pso/gbest``, ``world/source_estimate`` (the fitted source and its plume's peak),
   ``world/true_maximum``, ``world/search_volume``, ``world/plume`` (static Mesh3D slice,
-  vertex colours, ``concentration`` per vertex as an extra component).
+  vertex colours, ``concentration`` per vertex as an extra component; an unsteady plume's
+  time average).
+- ``world/filaments`` (an unsteady plume only): its filaments as points (radius half the
+  kernel's sigma, colour its peak density), recomputed from the scenario at the drones'
+  sim time, FILAMENT_RATE_HZ times per sim second.
 - ``metrics/<name>/<sysid>`` for concentration (the readings of samples.csv), altitude (m),
   roll, pitch, yaw (degrees), rotor_speeds (rad/s, one line per rotor);
   ``metrics/swarm/{spread,gbest,min_separation}``; ``events`` (TextLog).
@@ -37,6 +41,7 @@ import rerun as rr
 from gcs.live.plume_slice import colour_ramp, plume_slice
 from gcs.live.rerun_blueprint import default_blueprint
 from protocol.scenario import ScenarioError, parse_scenario
+from sitl.environment import FilamentPlume, plume_from_section
 
 __all__ = ["RerunLogger", "quaternion_xyzw"]
 
@@ -53,6 +58,7 @@ _PALETTE = [
     (0, 128, 128),
 ]
 _ATTITUDE = ("roll", "pitch", "yaw")
+FILAMENT_RATE_HZ = 2.0  # world/filaments per sim second (about 0.4 kB of recording each)
 log = logging.getLogger("plumefleet.rerun")
 
 
@@ -92,6 +98,8 @@ class RerunLogger:
         self.trails: dict[int, list[list[float]]] = defaultdict(list)
         self.targets: dict[int, tuple[float, ...]] = {}
         self.scenario_logged = False
+        self.filaments: FilamentPlume | None = None  # an unsteady plume, drawn live
+        self._filaments_next_t = 0.0
         self.flush_s = flush_s
         self._pending_states: dict[int, list[tuple[int, dict[str, Any]]]] = defaultdict(list)
         self._pending_samples: dict[int, list[tuple[float, int, float]]] = defaultdict(list)
@@ -148,6 +156,8 @@ class RerunLogger:
         if sysid not in self.latest_position:
             self._declare_vehicle(sysid)
         self.latest_position[sysid] = state["position_ned"]
+        if self.filaments is not None:
+            self._draw_filaments(float(state["t"]))
         target = state.get("target_ned")
         if target is not None and tuple(target) != self.targets.get(sysid):
             self.targets[sysid] = tuple(target)
@@ -156,6 +166,19 @@ class RerunLogger:
                 f"world/vehicles/{sysid}/target",
                 rr.Points3D([target], radii=0.6, colors=[_colour(sysid)]),
             )
+
+    def _draw_filaments(self, t: float) -> None:
+        """``world/filaments`` at a drone's sim time ``t``, when FILAMENT_RATE_HZ allows: the
+        drone whose clock runs ahead draws them (another takes over if it falls silent)."""
+        if not t >= self._filaments_next_t:
+            return
+        self._filaments_next_t = t + 1.0 / FILAMENT_RATE_HZ
+        centres, sigmas = self.filaments.filaments(t)  # type: ignore[union-attr]
+        self._at(t)
+        self.rec.log(
+            "world/filaments",
+            rr.Points3D(centres, radii=0.5 * sigmas, colors=colour_ramp(sigmas**-3.0)),
+        )
 
     def _at(self, t: float) -> None:
         self.rec.set_time("sim_time", duration=t)
@@ -294,6 +317,8 @@ class RerunLogger:
             return  # a foreign scenario on the bus: no plume drawn, the rest still is
         self.scenario_logged = True
         self.rec.send_blueprint(default_blueprint(scenario))  # the camera on its volume
+        plume = plume_from_section(scenario.plume)
+        self.filaments = plume if isinstance(plume, FilamentPlume) else None
         field = plume_slice(scenario)
         self.rec.log(
             "world/plume",

@@ -11,11 +11,15 @@ constant inertia of 0.6 or more does not do with drones that overshoot their tar
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 
+from gcs.planners.base import BestReadings, Observation, Planner
 from protocol.scenario import PsoSection
 
-__all__ = ["ParticleSwarm", "inertia", "morse_repulsion"]
+__all__ = ["ParticleSwarm", "PsoPlanner", "inertia", "morse_repulsion"]
 
 
 def inertia(settings: PsoSection, iteration: int) -> float:
@@ -75,8 +79,7 @@ class ParticleSwarm:
         self.settings = settings
         self.rng = np.random.default_rng(seed)
         self.iteration = 0
-        self.best_pos = np.zeros((n, 3))
-        self.best_val = np.full(n, -np.inf)
+        self.memory = BestReadings(n)
         self.velocity = np.zeros((n, 3))
         self._lo = np.asarray(min_ned, float)
         self._hi = np.asarray(max_ned, float)
@@ -86,24 +89,64 @@ class ParticleSwarm:
         self._failures = 0
 
     @property
+    def best_pos(self) -> np.ndarray:
+        """(N, 3) each particle's personal best position (P1 of (3.7))."""
+        return self.memory.best_pos
+
+    @property
+    def best_val(self) -> np.ndarray:
+        """(N,) each particle's personal best fitness."""
+        return self.memory.best_val
+
+    @property
     def gbest(self) -> tuple[np.ndarray, float]:
         """The best position ever measured and its fitness."""
-        i = int(np.argmax(self.best_val))
-        return self.best_pos[i].copy(), float(self.best_val[i])
+        return self.memory.gbest
 
     def observe(self, positions: np.ndarray, fitness: np.ndarray, active: np.ndarray) -> None:
         """Update personal bests from this iteration's measurements (Algorithm 1, lines 5-9).
         A particle with no finite fitness yet has its personal best where it is (no pull)."""
-        better = active & (fitness > self.best_val)
-        self.best_val[better] = fitness[better]
-        self.best_pos[better] = positions[better]
-        unknown = ~np.isfinite(self.best_val)
-        self.best_pos[unknown] = positions[unknown]
+        self.memory.observe(positions, fitness, active)
 
     def forget(self, index: int) -> None:
         """Drop particle ``index``'s personal best (its sensor was found faulty: what it
         measured may be false); it is known again from its next finite fitness."""
-        self.best_val[index] = -np.inf
+        self.memory.forget(index)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that changes while the swarm runs, as plain lists, floats and ints
+        (-inf for a best not known yet): iteration, personal bests (NED m, Q's unit),
+        velocities (m per period), the leader's search radius and its counters, and the
+        random generator's state. :meth:`load_state` of a swarm made with the same settings
+        and size continues exactly where this one is (gcs/checkpoint.py)."""
+        return {
+            "iteration": self.iteration,
+            "best_pos": self.best_pos.tolist(),
+            "best_val": self.best_val.tolist(),
+            "velocity": self.velocity.tolist(),
+            "search_radius": self.search_radius,
+            "leader_best": self._leader_best,
+            "successes": self._successes,
+            "failures": self._failures,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output; ValueError (one line) when a key is missing
+        or the arrays do not fit this swarm's size."""
+        n = len(self.best_val)
+        try:
+            best_pos = np.array(state["best_pos"], float).reshape(n, 3)
+            best_val = np.array(state["best_val"], float).reshape(n)
+            velocity = np.array(state["velocity"], float).reshape(n, 3)
+            self.rng.bit_generator.state = state["rng"]
+            self.iteration = int(state["iteration"])
+            self.search_radius = float(state["search_radius"])
+            self._leader_best = float(state["leader_best"])
+            self._successes, self._failures = int(state["successes"]), int(state["failures"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"PSO state does not fit a swarm of {n}: {exc!r}") from None
+        self.memory.best_pos, self.memory.best_val, self.velocity = best_pos, best_val, velocity
 
     def _adapt_search_radius(self, leader_best: float) -> None:
         if leader_best > self._leader_best:
@@ -184,3 +227,37 @@ class ParticleSwarm:
         targets = np.clip(targets, self._lo, self._hi)
         self.velocity = np.where(active[:, None], targets - positions, 0.0)
         return np.where(active[:, None], targets, positions)
+
+
+class PsoPlanner(Planner):
+    """:class:`ParticleSwarm` behind the planner interface: ``pso`` is the thesis' (3.7)-(3.8)
+    with Morse repulsion (``leader_search_m`` forced to 0), ``pso-gc`` the same with the
+    global-best particle's own search (guaranteed-convergence PSO) from the settings."""
+
+    def __init__(
+        self,
+        settings: PsoSection,
+        min_ned: tuple[float, float, float],
+        max_ned: tuple[float, float, float],
+        n: int,
+        seed: int = 0,
+        guaranteed_convergence: bool = True,
+    ) -> None:
+        super().__init__(min_ned, max_ned, n, seed)
+        if not guaranteed_convergence:
+            settings = dataclasses.replace(settings, leader_search_m=0.0)
+        self.name = "pso-gc" if guaranteed_convergence else "pso"
+        self.swarm = ParticleSwarm(settings, min_ned, max_ned, n, seed)
+        self.memory = self.swarm.memory
+
+    def _state(self) -> dict[str, Any]:
+        return self.swarm.state_dict()
+
+    def _load(self, own: dict[str, Any]) -> None:
+        self.swarm.load_state(own)
+        self.memory = self.swarm.memory
+
+    def plan(self, obs: Observation) -> np.ndarray:
+        """:meth:`ParticleSwarm.step` (the personal bests it updates are ``self.memory``)."""
+        return self.swarm.step(obs.positions, obs.readings, obs.active, obs.velocities,
+                               obs.reading_positions)  # fmt: skip

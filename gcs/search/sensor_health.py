@@ -23,11 +23,12 @@ none of the above.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from gcs.link.vehicle_link import GasSample
@@ -96,6 +97,38 @@ class SensorHealth:
 
     def faulty(self, sysid: int) -> bool:
         return self._tracks[sysid].fault is not None
+
+    def state_dict(self) -> dict[str, dict[str, Any]]:
+        """Every vehicle's counters, verdict and recent readings, as plain lists, floats and
+        ints (NaN and infinities kept as floats), keyed by str(sysid); :meth:`load_state`
+        of a SensorHealth with the same limits continues from it (gcs/checkpoint.py)."""
+        return {
+            str(sysid): {
+                "silent": t.silent,
+                "clean": t.clean,
+                "fault": None if t.fault is None else dataclasses.asdict(t.fault),
+                "recent": [[v, list(p)] for v, p in t.recent],
+            }
+            for sysid, t in self._tracks.items()
+        }
+
+    def load_state(self, state: Mapping[str, Mapping[str, Any]]) -> None:
+        """Restore :meth:`state_dict`'s output; ValueError (one line) when it names other
+        vehicles or a field is missing."""
+        if sorted(state) != sorted(str(s) for s in self._tracks):
+            raise ValueError(
+                f"sensor health of vehicles {sorted(state)}, not {sorted(self._tracks)}"
+            )
+        try:
+            for sysid, track in self._tracks.items():
+                saved = state[str(sysid)]
+                fault = saved["fault"]
+                track.silent, track.clean = int(saved["silent"]), int(saved["clean"])
+                track.fault = None if fault is None else SensorFault(**fault)
+                track.recent.clear()
+                track.recent.extend((float(v), tuple(p)) for v, p in saved["recent"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"sensor health state is damaged: {exc!r}") from None
 
     def judge(
         self, readings: Mapping[int, Sequence[GasSample]], now_s: float

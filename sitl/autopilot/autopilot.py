@@ -259,13 +259,24 @@ class Autopilot:
     # -- the clock --------------------------------------------------------------------------
     def step(self) -> None:
         """One physics step; the mode logic and checks run every ``MODE_TICK_S``."""
-        if self.time_s >= self._next_tick_s - 1e-9:
-            self._next_tick_s = self.time_s + MODE_TICK_S
-            self._tick()
-        if not self.armed:
-            self.sim.step(None, 0.0)
-        else:
-            self.sim.step(self._setpoint, self.sim.params.rotor_speed_min_armed)
+        self.advance(1)
+
+    def advance(self, steps: int) -> None:
+        """``steps`` physics steps, exactly as that many :meth:`step` calls (the mode logic
+        and checks every ``MODE_TICK_S`` of sim time), with the per-step lookups hoisted out
+        of the loop: a vehicle advances in batches between two looks at its link."""
+        sim = self.sim
+        plant = sim.plant
+        sim_step = sim.step
+        idle_speed = sim.params.rotor_speed_min_armed
+        for _ in range(steps):
+            if plant.time_s >= self._next_tick_s - 1e-9:
+                self._next_tick_s = plant.time_s + MODE_TICK_S
+                self._tick()
+            if self.armed:
+                sim_step(self._setpoint, idle_speed)
+            else:
+                sim_step(None, 0.0)
 
     def _set_home(self) -> None:
         self.home_ned = self.position_ned

@@ -24,6 +24,11 @@ _TILT_SHAPER_GAIN = 20.0  # 1/s: the roll/pitch references close the last bit in
 _SHAPER_GAIN = 3.0  # 1/s: altitude and yaw references
 
 
+def _unit_clamp(x: float) -> float:
+    """x clamped to [-1, 1] (for asin), NaN passed through as min(max()) would."""
+    return 1.0 if x > 1.0 else -1.0 if x < -1.0 else x
+
+
 def euler_rates(
     phi: float, theta: float, p: float, q: float, r: float
 ) -> tuple[float, float, float]:
@@ -34,9 +39,10 @@ def euler_rates(
     return p + qs_rc * math.tan(theta), q * cphi - r * sphi, qs_rc / cth
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ControlOutput:
-    """One controller update's result.
+    """One controller update's result (read-only by convention; not frozen, which would cost
+    the 500 Hz update an ``object.__setattr__`` per field).
 
     Attributes
     ----------
@@ -82,9 +88,14 @@ class FlightController:
             g.yaw_rate_max, g.yaw_rate_max, g.yaw_accel_max, _SHAPER_GAIN, wrap=True
         )
         self._gains = g
+        self._set_tilt_limits(g)
         self._integral_ne = [0.0, 0.0]
         self._saturated = False
         self._initialised = False
+
+    def _set_tilt_limits(self, g: ControllerGains) -> None:
+        self._tan_tilt_max = math.tan(g.tilt_max_rad)
+        self._tilt_cos_floor = math.cos(g.tilt_max_rad) * 0.5
 
     @property
     def gains(self) -> ControllerGains:
@@ -108,6 +119,7 @@ class FlightController:
         self._yaw_ref.speed_pos_max = self._yaw_ref.speed_neg_max = g.yaw_rate_max
         self._yaw_ref.accel_max = g.yaw_accel_max
         self._gains = g
+        self._set_tilt_limits(g)
 
     @property
     def period_s(self) -> float:
@@ -163,7 +175,7 @@ class FlightController:
 
         # Position: PD (2.42)/(2.44), generalised to any yaw and tilt-limited (ERRATA.md).
         a_n, a_e = self._horizontal_accel(n, e, vn, ve, pos, vel, dt, integrate)
-        a_h_max = lift_per_mass * math.tan(g.tilt_max_rad)
+        a_h_max = lift_per_mass * self._tan_tilt_max
         a_h = math.hypot(a_n, a_e)
         if a_h > a_h_max:
             scale = a_h_max / a_h
@@ -172,8 +184,8 @@ class FlightController:
         a_fwd = cpsi * a_n + spsi * a_e
         a_right = -spsi * a_n + cpsi * a_e
         thrust_per_mass = math.hypot(a_fwd, a_right, lift_per_mass) or 1e-9
-        phi_des = math.asin(min(max(a_right / thrust_per_mass, -1.0), 1.0))
-        theta_des = math.asin(min(max(-a_fwd / (thrust_per_mass * math.cos(phi_des)), -1.0), 1.0))
+        phi_des = math.asin(_unit_clamp(a_right / thrust_per_mass))
+        theta_des = math.asin(_unit_clamp(-a_fwd / (thrust_per_mass * math.cos(phi_des))))
 
         # Attitude: synergetic channels phi, theta, psi on shaped references.
         self._roll_ref.update(dt, phi_des)
@@ -193,7 +205,7 @@ class FlightController:
 
         # Inputs from the simplified model (2.25): each channel's row solved for its U.
         prm = self.params
-        tilt_cos = max(math.cos(phi) * math.cos(theta), math.cos(g.tilt_max_rad) * 0.5)
+        tilt_cos = max(math.cos(phi) * math.cos(theta), self._tilt_cos_floor)
         u1 = prm.mass_kg * lift_per_mass / tilt_cos
         u2 = prm.ixx * a_phi - (prm.iyy - prm.izz) * theta_dot * psi_dot
         u3 = prm.iyy * a_theta - (prm.izz - prm.ixx) * phi_dot * psi_dot
@@ -201,10 +213,10 @@ class FlightController:
         result = mix(prm, u1, u2, u3, u4, prm.rotor_speed_min_armed)
         self._saturated = result.saturated
         return ControlOutput(
-            mixer=result,
-            attitude_ref_rad=(rr.position, pr.position, yr.position),
-            position_ref_ned=(pos[0] if pos else n, pos[1] if pos else e, zr.position),
-            macro=(self._z.psi, self._phi.psi, self._theta.psi, self._psi.psi),
+            result,
+            (rr.position, pr.position, yr.position),
+            (pos[0] if pos else n, pos[1] if pos else e, zr.position),
+            (self._z.psi, self._phi.psi, self._theta.psi, self._psi.psi),
         )
 
     def _horizontal_accel(

@@ -70,12 +70,22 @@ class KinematicShaper:
             if self.wrap:
                 error = (error + math.pi) % (2.0 * math.pi) - math.pi
             wanted += sqrt_controller(error, self.gain, self.accel_max)
-        wanted = min(max(wanted, -self.speed_neg_max), self.speed_pos_max)
+        # Clamps written as comparisons: min()/max() calls cost more than the rest of the
+        # update (same results, NaN included).
+        if wanted > self.speed_pos_max:
+            wanted = self.speed_pos_max
+        elif wanted < -self.speed_neg_max:
+            wanted = -self.speed_neg_max
         # Speed follows its wish through a first-order loop of gain 4 * gain (critically
         # damped with the position loop), so the acceleration changes smoothly.
         accel = 4.0 * self.gain * (wanted - self.speed)
-        self.accel = min(max(accel, -self.accel_max), self.accel_max)
-        self.speed += self.accel * dt
+        accel_max = self.accel_max
+        if accel > accel_max:
+            accel = accel_max
+        elif accel < -accel_max:
+            accel = -accel_max
+        self.accel = accel
+        self.speed += accel * dt
         self.position += self.speed * dt
         if self.wrap:
             self.position = (self.position + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,4 +1,5 @@
-"""The vehicle's surroundings: the pollution plume, the gas sensor, external disturbances."""
+"""The vehicle's surroundings: the pollution plume (the steady Gaussian (3.6) or the unsteady
+filament model), the gas sensor, external disturbances."""
 
 from sitl.environment.disturbance import (
     AXES,
@@ -10,6 +11,7 @@ from sitl.environment.disturbance import (
     parse_disturbance,
     total_wrench,
 )
+from sitl.environment.filament import FilamentPlume
 from sitl.environment.plume import GaussianPlume, pasquill_gifford_sigmas, plume_from_section
 from sitl.environment.sensor import GasSensor
 
@@ -18,6 +20,7 @@ __all__ = [
     "ConstantDisturbance",
     "Disturbance",
     "DisturbanceError",
+    "FilamentPlume",
     "GasSensor",
     "GaussianPlume",
     "GustDisturbance",

@@ -26,7 +26,8 @@ __all__ = [
     "total_wrench",
 ]
 
-AXES = ("fn", "fe", "fd", "tx", "ty", "tz")
+AXES = ("fn", "fe", "fd", "tx", "ty", "tz")  # the order of Wrench's fields
+_AXIS_INDEX = {axis: i for i, axis in enumerate(AXES)}
 
 
 class DisturbanceError(ValueError):
@@ -110,10 +111,10 @@ class GustDisturbance:
 
 def total_wrench(disturbances: Sequence[Disturbance], t_s: float) -> Wrench:
     """Sum of all disturbances at ``t_s`` as a :class:`~sitl.dynamics.Wrench`."""
-    totals = dict.fromkeys(AXES, 0.0)
+    totals = [0.0] * len(AXES)
     for dist in disturbances:
-        totals[dist.axis] += dist.value(t_s)
-    return Wrench(**totals)
+        totals[_AXIS_INDEX[dist.axis]] += dist.value(t_s)
+    return Wrench(*totals)
 
 
 _KINDS: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {

@@ -9,11 +9,23 @@ mission frame is NED: the stack's base sits at ``source_ned`` and the wind blows
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["STABILITY_CLASSES", "GaussianPlume", "pasquill_gifford_sigmas", "plume_from_section"]
+if TYPE_CHECKING:
+    from sitl.environment.filament import FilamentPlume
+
+__all__ = [
+    "STABILITY_CLASSES",
+    "GaussianPlume",
+    "box_maximum",
+    "pasquill_gifford_sigmas",
+    "plume_frame",
+    "plume_from_section",
+]
 
 # Briggs (1973) open-country fits to the Pasquill-Gifford curves, as tabulated in D. B. Turner,
 # "Workbook of Atmospheric Dispersion Estimates", 2nd ed. (1994), valid for 100 m < x < 10 km
@@ -28,6 +40,45 @@ STABILITY_CLASSES: dict[str, tuple[float, float, float, float, float]] = {
     "E": (0.06, 1e-4, 0.03, 3e-4, -1.0),
     "F": (0.04, 1e-4, 0.016, 3e-4, -1.0),
 }
+
+
+def plume_frame(
+    points_ned: np.ndarray, source_ned: tuple[float, float, float], wind_to_deg: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """NED mission-frame points (..., 3), m, to plume-frame (x downwind, y crosswind, z up)
+    arrays, m, for a stack base at ``source_ned`` and wind toward ``wind_to_deg``."""
+    rel = np.asarray(points_ned, dtype=float) - np.asarray(source_ned, dtype=float)
+    w = math.radians(wind_to_deg)
+    cw, sw = math.cos(w), math.sin(w)
+    return rel[..., 0] * cw + rel[..., 1] * sw, rel[..., 0] * sw - rel[..., 1] * cw, -rel[..., 2]
+
+
+def box_maximum(
+    field: Callable[[np.ndarray], np.ndarray],
+    min_ned: tuple[float, float, float],
+    max_ned: tuple[float, float, float],
+) -> tuple[tuple[float, float, float], float]:
+    """The strongest point of a vectorised ``field`` ((..., 3) NED m -> (...)) inside the box
+    [min_ned, max_ned] and its value: a 41-point grid per axis, then bounded refinement
+    (scipy L-BFGS-B) from the grid's best point."""
+    from scipy.optimize import minimize
+
+    lo, hi = np.asarray(min_ned, float), np.asarray(max_ned, float)
+    axes = [np.linspace(a, b, 41) if b > a else np.array([a]) for a, b in zip(lo, hi, strict=False)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    values = field(grid)
+    start = grid.reshape(-1, 3)[int(np.argmax(values))]
+    peak = values.max()
+    scale = peak if peak > 0.0 else 1.0
+    result = minimize(
+        lambda p: -float(field(p[None, :])[0]) / scale,
+        start,
+        bounds=list(zip(lo, hi, strict=True)),
+        method="L-BFGS-B",
+        options={"ftol": 1e-15, "gtol": 1e-12},
+    )
+    best = tuple(float(v) for v in result.x)
+    return best, float(field(np.array([best]))[0])  # type: ignore[return-value]
 
 
 def pasquill_gifford_sigmas(stability_class: str, x_m: float) -> tuple[float, float]:
@@ -55,7 +106,14 @@ class GaussianPlume:
     source_ned : base of the stack in the mission frame, m.
     wind_to_deg : direction the wind blows toward, degrees clockwise from north.
     reflection : add the ground-reflection (image source) term that (3.6) omits.
+
+    The field is steady, so the methods every plume offers (``concentration_at`` at a sim
+    time, ``mean_concentration``, ``true_maximum``, ``steady_equivalent``; see
+    :class:`sitl.environment.filament.FilamentPlume`) all give this one field.
     """
+
+    model = "gaussian"  # the scenario's [plume] model (a class attribute, not a field)
+    truth = "steady field"  # what true_maximum is the maximum of (summary.json true_max_of)
 
     q: float = 20.0
     wind_speed: float = 3.0
@@ -114,13 +172,7 @@ class GaussianPlume:
 
     def concentration_grid(self, points_ned: np.ndarray) -> np.ndarray:
         """:meth:`concentration` for an (..., 3) array of NED points, vectorised (numpy)."""
-        pts = np.asarray(points_ned, dtype=float)
-        rel = pts - np.asarray(self.source_ned, dtype=float)
-        w = math.radians(self.wind_to_deg)
-        cw, sw = math.cos(w), math.sin(w)
-        x = rel[..., 0] * cw + rel[..., 1] * sw
-        y = rel[..., 0] * sw - rel[..., 1] * cw
-        z = -rel[..., 2]
+        x, y, z = plume_frame(points_ned, self.source_ned, self.wind_to_deg)
         downwind = x > 0.0
         if self.stability_class is None:
             sy = np.full_like(x, self.sigma_y)
@@ -137,38 +189,38 @@ class GaussianPlume:
         c = c * np.exp(-(y * y) / (2.0 * sy * sy)) * vertical
         return np.where(downwind, c, 0.0)
 
+    def concentration_at(self, points_ned: np.ndarray, t_s: float) -> np.ndarray:
+        """The field at (..., 3) NED points (m) at sim time ``t_s`` (s): steady, so
+        :meth:`concentration_grid` whatever the time."""
+        del t_s
+        return self.concentration_grid(points_ned)
+
+    def mean_concentration(self, points_ned: np.ndarray) -> np.ndarray:
+        """The time-averaged field: for a steady plume, :meth:`concentration_grid`."""
+        return self.concentration_grid(points_ned)
+
+    def steady_equivalent(
+        self, min_ned: tuple[float, float, float], max_ned: tuple[float, float, float]
+    ) -> GaussianPlume:
+        """The Gaussian plume (3.6) that describes the time-averaged field in the box: itself."""
+        del min_ned, max_ned
+        return self
+
     def true_maximum(
         self, min_ned: tuple[float, float, float], max_ned: tuple[float, float, float]
     ) -> tuple[tuple[float, float, float], float]:
-        """The strongest point of the field inside the box [min_ned, max_ned] and its value.
-
-        Found by a coarse grid then bounded refinement (scipy), so it works for every plume
-        form; for constant sigmas in a plane of fixed downwind distance it is (y 0, z H).
-        """
-        from scipy.optimize import minimize
-
-        lo, hi = np.asarray(min_ned, float), np.asarray(max_ned, float)
-        axes = [
-            np.linspace(a, b, 41) if b > a else np.array([a]) for a, b in zip(lo, hi, strict=False)
-        ]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-        values = self.concentration_grid(grid)
-        start = grid.reshape(-1, 3)[int(np.argmax(values))]
-        peak = values.max()
-        scale = peak if peak > 0.0 else 1.0
-        result = minimize(
-            lambda p: -self.concentration(*p) / scale,
-            start,
-            bounds=list(zip(lo, hi, strict=True)),
-            method="L-BFGS-B",
-            options={"ftol": 1e-15, "gtol": 1e-12},
-        )
-        best = tuple(float(v) for v in result.x)
-        return best, self.concentration(*best)  # type: ignore[return-value]
+        """The strongest point of the field inside the box [min_ned, max_ned] and its value
+        (:func:`box_maximum`); for constant sigmas in a plane of fixed downwind distance it
+        is (y 0, z H)."""
+        return box_maximum(self.concentration_grid, min_ned, max_ned)
 
 
-def plume_from_section(section: object) -> GaussianPlume:
-    """A :class:`GaussianPlume` from a scenario's ``[plume]`` section (same field names)."""
-    from dataclasses import asdict
+def plume_from_section(section: object) -> GaussianPlume | FilamentPlume:
+    """The plume a scenario's ``[plume]`` section describes (same field names): a
+    :class:`GaussianPlume`, or for ``model = "filament"`` a
+    :class:`~sitl.environment.filament.FilamentPlume`."""
+    if getattr(section, "model", "gaussian") == "filament":
+        from sitl.environment.filament import FilamentPlume
 
-    return GaussianPlume(**asdict(section))  # type: ignore[call-overload]
+        return FilamentPlume.from_section(section)
+    return GaussianPlume(**{f.name: getattr(section, f.name) for f in fields(GaussianPlume)})
