@@ -12,12 +12,11 @@ from pathlib import Path
 import pytest
 from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet, stop_process
 
+from gcs.launcher import free_tcp_port
 from gcs.live.recording_reader import read_recording
 from gcs.search.starts import start_positions
+from protocol.bus import DEFAULT_ENDPOINT
 from protocol.scenario import load_scenario
-
-# these runs use the default bus port (tcp/127.0.0.1:7447): one xdist worker runs them all
-pytestmark = pytest.mark.xdist_group("default_bus")
 
 SMALL = """
 [fleet]
@@ -39,9 +38,22 @@ def sitl_pids_for(out: Path) -> list[int]:
     return pids_with_args("sitl", str(out))
 
 
+def bus() -> list[str]:
+    """``--zenoh`` on a free loopback port: the default 7447 (protocol.bus.DEFAULT_ENDPOINT,
+    checked below) stays free, and a port just closed lingers in TIME_WAIT."""
+    return ["--zenoh", f"tcp/127.0.0.1:{free_tcp_port()}"]
+
+
+def test_the_default_bus_endpoint_is_loopback_7447():
+    assert DEFAULT_ENDPOINT == "tcp/127.0.0.1:7447"
+    result = plumefleet("run", "--help", timeout=60)
+    assert "7447" in result.stdout, result.stdout
+
+
 def test_run_paper_converges_lands_and_leaves_its_outputs(tmp_path):
     out = tmp_path / "out"
-    result = plumefleet("run", "--speedup", "10", "--out", str(out))
+    zenoh = bus()
+    result = plumefleet("run", "--speedup", "10", "--out", str(out), *zenoh)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"] is True
@@ -65,14 +77,15 @@ def test_run_paper_converges_lands_and_leaves_its_outputs(tmp_path):
     # the defaults: --rerun auto with no display only saves; the bus was on its default port
     assert "-- rerun: auto, recording to" in result.stderr
     assert (out / "recording.rrd").stat().st_size > 100_000
-    assert "-- bus: plumefleet/default/** on tcp/127.0.0.1:7447" in result.stderr
+    assert f"-- bus: plumefleet/default/** on {zenoh[1]}" in result.stderr
     assert not (out / "recording.rrd.tmp").exists()  # compacted and replaced
 
 
 def test_ctrl_c_stops_every_process_it_started(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "run", "--speedup", "5", "--out",
-                             str(out)], cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
+                             str(out), *bus()],
+                            cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
         for line in proc.stderr:
@@ -110,7 +123,8 @@ def test_listening_gcs_with_model_sensor_and_a_lost_vehicle_that_returns(tmp_pat
     out = tmp_path / "out"
     gcs = subprocess.Popen(
         [sys.executable, "-m", "gcs.cli", "gcs", "--vehicle", f"udpin:127.0.0.1:{gcs_port}",
-         "--scenario", str(scenario), "--speedup", "5", "--sensor", "model", "--out", str(out)],
+         "--scenario", str(scenario), "--speedup", "5", "--sensor", "model", "--out", str(out),
+         *bus()],
         cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         for line in gcs.stderr:
@@ -153,7 +167,7 @@ def test_mission_fails_cleanly_when_fewer_than_two_remain(tmp_path):
         urls += ["--vehicle", f"udpout:127.0.0.1:{sitl.port}"]
     out = tmp_path / "out"
     gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", *urls, "--scenario",
-                            str(scenario), "--speedup", "5", "--out", str(out)],
+                            str(scenario), "--speedup", "5", "--out", str(out), *bus()],
                            cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         for line in gcs.stderr:
