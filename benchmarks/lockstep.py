@@ -87,7 +87,7 @@ def main() -> int:
         "lockstep_vs_free": round(statistics.median(ratios), 2),
         "repeats": len({r["samples_sha1"] for name, rs in runs.items() if "lockstep" in name
                         for r in rs}) == 1,
-    }, indent=1))  # fmt: skip
+    }))  # fmt: skip
     return 0
 
 

@@ -24,8 +24,12 @@ samples and sim time until that estimate came within 0.5 m and stayed, median fi
 of the global best (best reading) and of the source fit's maximum, the smallest separation.
 
 ``--check-real N``: also N real ``plumefleet run`` missions per planner (paper scenario),
-beside the model's figure for the same seeds. Writes the table into README.md between the
-markers, docs/planners.png (error against sim time), and prints one JSON object.
+beside the model's figure for the same seeds. ``--first-seed S`` flies seeds S..S+9 instead
+(a second, disjoint set: a method tuned to seeds 0-9 shows there); ``--planners`` and
+``--scenarios`` fly a part. Unless ``--no-write`` or another first seed: writes the table
+into README.md between the markers (rows of cases this run did not fly are kept) and
+docs/planners.png (error against sim time; only from a run of every case and planner).
+Prints one JSON object (per cell also each seed's final error of the estimate).
 """
 
 from __future__ import annotations
@@ -255,6 +259,10 @@ def summarise(runs: list[dict]) -> dict:
         ),
         "min_separation_m": min(r["min_separation_m"] for r in runs),
         "converged": sum(r["converged"] for r in runs),
+        "estimate_error_by_seed_m": {
+            r["seed"]: round(r["estimate_error_m"], 3)
+            for r in sorted(runs, key=lambda r: r["seed"])
+        },
     }
 
 
@@ -283,14 +291,26 @@ def table(cells: dict[tuple[str, float, str], dict]) -> str:
 
 
 def write_readme(text: str) -> None:
-    """Put ``text`` between the README's markers (they must exist)."""
+    """Put the table ``text`` between the README's markers (they must exist). Rows of the
+    table there whose (scenario, noise, planner) this run did not fly are kept, in place."""
     readme = ROOT / "README.md"
     body = readme.read_text("utf-8")
     start, end = MARKERS
-    pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
-    if not pattern.search(body):
+    pattern = re.compile(re.escape(start) + "\n(.*?)\n?" + re.escape(end), re.S)
+    found = pattern.search(body)
+    if not found:
         raise SystemExit(f"README.md has no {start} ... {end} markers")
-    readme.write_text(pattern.sub(lambda _: f"{start}\n{text}\n{end}", body), "utf-8")
+    head, rule, *rows = text.splitlines()
+    new = {_row_key(r): r for r in rows}
+    old = [r for r in found.group(1).splitlines()[2:] if r.startswith("| ")]
+    merged = [new.pop(_row_key(r), r) for r in old] + list(new.values())
+    table_text = "\n".join([head, rule, *merged])
+    readme.write_text(pattern.sub(lambda _: f"{start}\n{table_text}\n{end}", body), "utf-8")
+
+
+def _row_key(row: str) -> tuple[str, ...]:
+    """A table row's (scenario, noise, planner)."""
+    return tuple(cell.strip() for cell in row.strip("|").split("|")[:3])
 
 
 def plot(results: dict, path: Path) -> None:
@@ -356,13 +376,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=len(SEEDS))
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="seeds FIRST.. (a set disjoint from 0-9)"
+    )
     parser.add_argument("--planners", default=",".join(PLANNERS))
+    parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="labels, comma-separated")
     parser.add_argument("--check-real", type=int, default=0, metavar="N")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args()
     planners = args.planners.split(",")
+    unknown = set(args.scenarios.split(",")) - set(SCENARIOS)
+    if unknown:
+        parser.error(f"unknown scenario {sorted(unknown)[0]!r} (known: {', '.join(SCENARIOS)})")
     jobs = [
-        (lb, nz, pl, sd) for lb, nz, _ in cases() for pl in planners for sd in range(args.seeds)
+        (lb, nz, pl, sd)
+        for lb, nz, _ in cases()
+        if lb in args.scenarios.split(",")
+        for pl in planners
+        for sd in range(args.first_seed, args.first_seed + args.seeds)
     ]
     results: dict[tuple[str, float, str], list[dict]] = {}
     with multiprocessing.Pool(args.workers) as pool:
@@ -384,9 +415,10 @@ def main() -> int:
                 "real": real_runs(planner, range(args.check_real)),
                 "model": [{k: r[k] for k in keys} for r in model[: args.check_real]],
             }
-    if not args.no_write:
+    if not args.no_write and args.first_seed == 0:  # the README's table is of seeds 0..
         write_readme(table(cells))
-        plot(results, ROOT / "docs/planners.png")
+        if len(order) == len(cases()) * len(PLANNERS):  # the figure needs every case
+            plot(results, ROOT / "docs/planners.png")
     for v in out["cells"].values():
         v.pop("trace", None)
     print(json.dumps(out, indent=1, default=str))

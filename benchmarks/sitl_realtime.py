@@ -15,11 +15,18 @@ machine the wall figure measures the scheduler. Baseline in the same command: th
 controller loop in sim seconds per CPU second, so ``mavlink_overhead`` = 1 - sitl's / bare's.
 Stock ArduCopter is not on this machine; ``arducopter_realtime_cpu_share`` is issue 10's figure
 for it (measured beside ours that day), and ``share_vs_arducopter`` our 10 Hz shares over it.
-Prints one JSON object.
+
+``--baseline TREE`` (a checkout of another commit, e.g. ``git worktree add /tmp/base HEAD``):
+that tree's ``python -m sitl`` is measured alternately with ours in the same run (each of the
+``--runs`` speedup runs and each share, one after the other), and ``vs_baseline`` gives our
+figure over its for each: on a machine whose load swings, only such same-run ratios compare.
+``load_average`` is the machine's 1-minute load at the start and the end. Prints one JSON
+object.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
@@ -37,6 +44,7 @@ from sitl.control import Setpoint
 from sitl.simulation import Simulation
 from sitl.telemetry import MSG_IDS
 
+ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP_RUNS = 3
 SPEEDUP_SIM_S = 120.0
 SHARE_WALL_S = 15.0
@@ -60,12 +68,24 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def max_speedup(tmp: Path, sysid: int) -> tuple[float, float]:
+def take_off(gcs: Gcs, altitude_m: float, tries: int = 3) -> None:
+    """GUIDED, arm, take off; again if the vehicle disarmed meanwhile (at full speed its 10
+    sim s of idle before disarming can be shorter than the ground station's round trip)."""
+    for attempt in range(tries):
+        try:
+            gcs.takeoff(altitude_m)
+            return
+        except AssertionError:
+            if attempt == tries - 1:
+                raise
+
+
+def max_speedup(tmp: Path, sysid: int, tree: Path) -> tuple[float, float]:
     """Sim seconds per wall second, and per CPU second of the sitl process (what it would
     reach on a core of its own: on a busy machine the wall figure is the scheduler's)."""
-    with sitl_and_gcs(tmp, sysid=sysid, speedup=10_000.0) as (sitl, gcs):
+    with sitl_and_gcs(tmp, sysid=sysid, speedup=10_000.0, cwd=tree) as (sitl, gcs):
         gcs.connect()
-        gcs.takeoff(10.0)
+        take_off(gcs, 10.0)
         first = gcs.recv("SYSTEM_TIME", 10)
         t0, c0 = time.monotonic(), cpu_seconds(sitl.proc.pid)
         last = first
@@ -82,9 +102,9 @@ def share(pid: int, gcs: Gcs) -> float:
     return (cpu_seconds(pid) - c0) / (time.monotonic() - t0)
 
 
-def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool) -> dict[str, float]:
+def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool, tree: Path) -> dict[str, float]:
     """CPU share idle on the ground, then hovering at 5 m, at speedup 1."""
-    with sitl_and_gcs(tmp, sysid=sysid, speedup=1.0) as (sitl, gcs):
+    with sitl_and_gcs(tmp, sysid=sysid, speedup=1.0, cwd=tree) as (sitl, gcs):
         gcs.connect()
         if only_ten_hz:
             for name, msg_id in MSG_IDS.items():
@@ -93,38 +113,81 @@ def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool) -> dict[str, f
                     gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval)
         time.sleep(1.0)
         idle = share(sitl.proc.pid, gcs)
-        gcs.takeoff(5.0)
+        take_off(gcs, 5.0)
         time.sleep(1.0)
         hover = share(sitl.proc.pid, gcs)
     return {"idle": round(idle, 4), "hover": round(hover, 4)}
 
 
-def main() -> None:
+def measure(trees: dict[str, Path], runs: int) -> dict[str, dict]:
+    """Every figure for each tree, the trees taking turns (see the module docstring)."""
+    got: dict[str, dict] = {name: {"runs": []} for name in trees}
+    sysids = iter(range(1, 255))  # a fresh parameter file for every vehicle
     with tempfile.TemporaryDirectory() as tmp:
-        bare = bare_realtime_factor()
-        runs = [max_speedup(Path(tmp), sysid=1 + i) for i in range(SPEEDUP_RUNS)]
-        ten_hz = realtime_cpu_shares(Path(tmp), sysid=5, only_ten_hz=True)
-        default = realtime_cpu_shares(Path(tmp), sysid=6, only_ten_hz=False)
-    speedup = statistics.median(wall for wall, _cpu in runs)
+        for _ in range(runs):
+            for name, tree in trees.items():
+                got[name]["runs"].append(max_speedup(Path(tmp), next(sysids), tree))
+        for key, only_ten_hz in (("10hz", True), ("default", False)):
+            for name, tree in trees.items():
+                got[name][key] = realtime_cpu_shares(Path(tmp), next(sysids), only_ten_hz, tree)
+    return got
+
+
+def figures(got: dict, bare: float) -> dict:
+    runs = got["runs"]
     per_cpu = statistics.median(cpu for _wall, cpu in runs)
-    vs_arducopter = {k: round(v / ARDUCOPTER_SHARE, 2) for k, v in ten_hz.items()}
-    print(
-        json.dumps(
-            {
-                "benchmark": "sitl_realtime",
-                "max_sustained_speedup": round(speedup, 1),
-                "speedup_runs": [round(wall, 1) for wall, _cpu in runs],
-                "sim_s_per_cpu_s": round(per_cpu, 1),
-                "bare_loop_sim_s_per_cpu_s": round(bare, 1),
-                "mavlink_overhead": round(1.0 - per_cpu / bare, 3),
-                "realtime_cpu_share_10hz": ten_hz,
-                "realtime_cpu_share_default_streams": default,
-                "arducopter_realtime_cpu_share": ARDUCOPTER_SHARE,
-                "share_vs_arducopter": vs_arducopter,
-                "vehicles_per_core_at_speedup_1": round(1.0 / ten_hz["hover"], 1),
-            }
-        )
-    )
+    return {
+        "max_sustained_speedup": round(statistics.median(wall for wall, _cpu in runs), 1),
+        "speedup_runs": [round(wall, 1) for wall, _cpu in runs],
+        "sim_s_per_cpu_s": round(per_cpu, 1),
+        "sim_s_per_cpu_s_runs": [round(cpu, 1) for _wall, cpu in runs],
+        "mavlink_overhead": round(1.0 - per_cpu / bare, 3),
+        "realtime_cpu_share_10hz": got["10hz"],
+        "realtime_cpu_share_default_streams": got["default"],
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--baseline", type=Path, help="another checkout, measured alternately")
+    parser.add_argument("--runs", type=int, default=SPEEDUP_RUNS, help="max-speedup runs")
+    args = parser.parse_args(argv)
+    trees = {"ours": ROOT}
+    if args.baseline is not None:
+        if not (args.baseline / "sitl" / "vehicle.py").is_file():
+            parser.error(f"--baseline {args.baseline}: no sitl/vehicle.py there")
+        trees["baseline"] = args.baseline.resolve()
+    load0 = os.getloadavg()[0]
+    bare = bare_realtime_factor()
+    got = measure(trees, args.runs)
+    ours = figures(got["ours"], bare)
+    ten_hz = ours["realtime_cpu_share_10hz"]
+    out = {
+        "benchmark": "sitl_realtime",
+        **ours,
+        "bare_loop_sim_s_per_cpu_s": round(bare, 1),
+        "arducopter_realtime_cpu_share": ARDUCOPTER_SHARE,
+        "share_vs_arducopter": {k: round(v / ARDUCOPTER_SHARE, 2) for k, v in ten_hz.items()},
+        "vehicles_per_core_at_speedup_1": round(1.0 / ten_hz["hover"], 1),
+        "load_average": [round(load0, 1), round(os.getloadavg()[0], 1)],
+        "cpus": os.cpu_count(),
+    }
+    if "baseline" in got:
+        base = figures(got["baseline"], bare)
+        out["baseline"] = {"tree": str(trees["baseline"]), **base}
+        out["vs_baseline"] = {
+            "sim_s_per_cpu_s": round(ours["sim_s_per_cpu_s"] / base["sim_s_per_cpu_s"], 2),
+            "max_sustained_speedup": round(
+                ours["max_sustained_speedup"] / base["max_sustained_speedup"], 2
+            ),
+            **{
+                f"share_{streams}_{k}": round(ours[key][k] / base[key][k], 2)
+                for streams, key in (("10hz", "realtime_cpu_share_10hz"),
+                                     ("default", "realtime_cpu_share_default_streams"))
+                for k in ("idle", "hover")
+            },
+        }  # fmt: skip
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

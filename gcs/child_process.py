@@ -1,23 +1,16 @@
-"""Children that never outlive the process that started them."""
+"""Children that never outlive the process that started them (``die_with_parent``: see
+protocol/parent_death.py)."""
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import signal
 import subprocess
 
+from protocol.parent_death import die_with_parent
+
 __all__ = ["die_with_parent", "stop_process_group"]
-
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent() -> None:
-    """Ask the kernel to send this process SIGTERM when its parent dies (Linux prctl);
-    a no-op where that is not available."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def stop_process_group(proc: subprocess.Popen, grace_s: float = 10.0) -> None:

@@ -122,9 +122,10 @@ def _live_options(p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None
     p.add_argument(
         "--zenoh",
         default=DEFAULT_ENDPOINT,
-        metavar="off|tcp/HOST:PORT|CONFIG.json5",
+        metavar="off|tcp/HOST:PORT|connect:tcp/HOST:PORT|CONFIG.json5",
         help=f"the fleet bus: off, the endpoint it {zenoh_role} (default {DEFAULT_ENDPOINT}, "
-        "peer mode, no multicast scouting), or a zenoh config file of yours",
+        "peer mode, no multicast scouting), connect:ENDPOINT (a client of the zenoh router "
+        "there, e.g. plumefleet router), or a zenoh config file of yours",
     )
     p.add_argument(
         "--fleet",
@@ -318,6 +319,18 @@ def _open_live(args: argparse.Namespace, prog: str):
     return live
 
 
+def _bus_port_problem(spec: str) -> str | None:
+    """The one-line "port is taken" error for a bus endpoint the ground station would listen
+    on (None: free, or not a listening spec)."""
+    from gcs.live.zenoh_session import BusError, check_listen_port
+
+    try:
+        check_listen_port(spec)
+    except BusError as exc:
+        return str(exc)
+    return None
+
+
 def _lockstep_problem(args: argparse.Namespace) -> str | None:
     """Why ``--lockstep`` / ``--speedup max`` cannot be had as asked (None: fine)."""
     if not args.lockstep:
@@ -383,7 +396,7 @@ def _run_gcs(args: argparse.Namespace) -> int:
 
 
 def _run_run(args: argparse.Namespace) -> int:
-    from gcs.launcher import LaunchError, run_mission
+    from gcs.launcher import LaunchError, run_mission, started_vehicles
 
     if problem := _lockstep_problem(args):
         return fail("run", problem)
@@ -397,21 +410,26 @@ def _run_run(args: argparse.Namespace) -> int:
     _configure_logging()
     scenario_arg = (args.scenario if args.scenario in BUILT_IN_SCENARIOS
                     else str(Path(args.scenario).resolve()))  # fmt: skip
-    live = _open_live(args, "run")
-    if live is None:
-        return EXIT_USAGE
-    try:
-        summary = run_mission(scenario, scenario_arg, drones, args.out, args.speedup, args.seed,
-                              args.sensor, live.listeners, args.gas_name,
-                              _lockstep_settings(args, live), args.zenoh,
-                              signing_key_file=key_file)  # fmt: skip
+    if problem := _bus_port_problem(args.zenoh):
+        return fail("run", problem)  # before any vehicle starts: nothing flies
+    lockstep_bus = (args.zenoh, args.fleet) if args.lockstep else None
+    try:  # the vehicles first: the ground station's own start (live outputs) runs beside theirs
+        with started_vehicles(scenario, scenario_arg, drones, args.out, args.speedup,
+                              args.seed, lockstep_bus, key_file) as vehicles:  # fmt: skip
+            live = _open_live(args, "run")
+            if live is None:
+                return EXIT_USAGE
+            try:
+                summary = run_mission(vehicles, scenario, args.speedup, args.sensor,
+                                      live.listeners, args.gas_name,
+                                      _lockstep_settings(args, live))  # fmt: skip
+            finally:
+                live.close()
     except LaunchError as exc:
         fail("run", exc)
         return 1  # the arguments were fine; the machine could not start a vehicle
     except KeyboardInterrupt:  # while the vehicles were starting, before the mission
         summary = _interrupted_summary(scenario, args)
-    finally:
-        live.close()
     return _report(summary, args.out, "run")
 
 
@@ -510,6 +528,36 @@ def _run_view(args: argparse.Namespace) -> int:
         return fail("view", exc)
 
 
+def _add_router_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "router",
+        help="a zenoh router for the bus: the ground station and vehicles on other hosts "
+        "connect to it",
+        description="Route the fleet bus (zenoh router mode, no multicast scouting) until "
+        "Ctrl-C; the ground station joins with --zenoh connect:ENDPOINT, vehicles and "
+        'viewers with --zenoh ENDPOINT (README "Two hosts").',
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="tcp/HOST:PORT",
+        help=f"an endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT}); on two "
+        "hosts the address the other host reaches",
+    )
+    p.set_defaults(func=_run_router)
+
+
+def _run_router(args: argparse.Namespace) -> int:
+    from gcs.live.zenoh_router import serve
+    from gcs.live.zenoh_session import BusError
+
+    try:
+        serve(args.listen or [DEFAULT_ENDPOINT])
+    except BusError as exc:
+        return fail("router", exc)
+    return 0
+
+
 def _add_screenshot_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "screenshot",
@@ -563,6 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_plume_parser(sub)
     _add_scenario_parser(sub)
     _add_view_parser(sub)
+    _add_router_parser(sub)
     _add_screenshot_parser(sub)
     return parser
 

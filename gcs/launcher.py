@@ -1,8 +1,12 @@
 """``plumefleet run``: N sitl processes on free ports, the GCS, the mission, clean-up.
 
-Every process it starts is stopped when the mission ends, fails, or the user presses
-Ctrl-C; the children also get SIGTERM from the kernel if the launcher itself dies
-(PR_SET_PDEATHSIG), so no orphan keeps flying.
+Start-up (issue 10 item 7): :func:`started_vehicles` starts every vehicle at once (no
+waiting for one before the next) before the ground station's own slow start (its mission
+modules, the Rerun and zenoh outputs), which then runs beside the vehicles' own; so this
+module imports only what starting them needs. Every process it starts is stopped when the
+mission ends, fails, or the user presses Ctrl-C; the children also get SIGTERM from the
+kernel if the launcher itself dies (PR_SET_PDEATHSIG, asked for by each child itself:
+protocol/parent_death.py), so no orphan keeps flying.
 """
 
 from __future__ import annotations
@@ -14,22 +18,31 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Iterator
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from gcs.child_process import die_with_parent
-from gcs.link.lockstep import LockstepSettings
-from gcs.runner import fly
-from gcs.search.starts import start_positions
-from protocol.mavlink import load_signing_key
+from protocol.parent_death import child_env
 from protocol.scenario import Scenario
 
-__all__ = ["LaunchError", "SitlFleet", "free_tcp_port", "free_udp_ports", "run_mission"]
+if TYPE_CHECKING:
+    from gcs.link.fleet import Fleet
+    from gcs.link.lockstep import LockstepSettings
+
+__all__ = [
+    "LaunchError",
+    "SitlFleet",
+    "free_tcp_port",
+    "free_udp_ports",
+    "run_mission",
+    "started_vehicles",
+]
 
 
 T = TypeVar("T")
-START_WATCH_WALL_S = 5.0  # a vehicle that exits this soon after start is a launch error
+# a vehicle that exits this soon after start, before the ground station has heard every
+# vehicle, is a launch error
+START_WATCH_WALL_S = 5.0
 WATCH_PERIOD_WALL_S = 0.1
 
 
@@ -78,12 +91,16 @@ class SitlFleet:
         self.lockstep_args = lockstep_args  # sitl's --lockstep options, or none: free-running
         self.procs: list[subprocess.Popen] = []
         self.ports: list[int] = []
+        self.links: Fleet | None = None  # the ground station's, once open (see opened)
 
     def start(self, starts: list[tuple[float, float, float]]) -> list[str]:
-        """Start one vehicle below each start position; returns the GCS's URLs."""
+        """Start one vehicle below each start position; returns the GCS's URLs. Nothing
+        waits for a vehicle to come up: each Popen returns once its child has exec'd
+        (vfork, no preexec_fn), so they all start together."""
         self.ports = free_udp_ports(len(starts))
         logs = self.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
+        env = child_env()  # each child dies with this process (protocol/parent_death.py)
         for i, (start, port) in enumerate(zip(starts, self.ports, strict=True)):
             sysid = i + 1
             cmd = [
@@ -97,9 +114,12 @@ class SitlFleet:
             ]  # fmt: skip
             log_file = (logs / f"sitl-{sysid}.log").open("w")
             self.procs.append(subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL,
-                                               preexec_fn=die_with_parent))  # fmt: skip
+                                               stdin=subprocess.DEVNULL, env=env))  # fmt: skip
             log_file.close()
+        return self.urls()
+
+    def urls(self) -> list[str]:
+        """The ground station's URL of each vehicle, in system id order."""
         return [f"udpout:127.0.0.1:{p}" for p in self.ports]
 
     def exited(self) -> str | None:
@@ -111,16 +131,29 @@ class SitlFleet:
                 return f"vehicle {i + 1} exited at start: {lines[-1] if lines else 'no output'}"
         return None
 
+    def opened(self, links: Fleet) -> None:
+        """The ground station's links are open (gcs/runner.py ``fly(opened=...)``): the start
+        watch follows which vehicles it has heard."""
+        self.links = links
+
+    def all_heard(self) -> bool:
+        """Whether the ground station has heard a HEARTBEAT from every vehicle started."""
+        heard = self.links.vehicles if self.links is not None else {}
+        return all(sysid in heard for sysid in range(1, len(self.procs) + 1))
+
     async def watch_start(
         self, flight: Awaitable[T], watch_wall_s: float = START_WATCH_WALL_S
     ) -> T:
-        """``flight``'s result; but if a child exits within ``watch_wall_s`` of this call
-        (a bad argument, a scenario it cannot read), ``flight`` is cancelled and LaunchError
-        raised with the child's own error line. The flight starts at once, so the ground
-        station connects while the vehicles start (no grace period spent waiting)."""
+        """``flight``'s result; but if a child exits during the start watch (a bad argument,
+        a scenario it cannot read), ``flight`` is cancelled and LaunchError raised with the
+        child's own error line. The watch ends after ``watch_wall_s`` or as soon as the
+        ground station has heard every vehicle (:meth:`all_heard`): a vehicle that dies
+        after that is the mission's loss (``lost`` in summary.json), not a start failure.
+        The flight starts at once, so the ground station connects while the vehicles start
+        (no grace period spent waiting)."""
         task = asyncio.ensure_future(flight)
         end = time.monotonic() + watch_wall_s
-        while not task.done() and time.monotonic() < end:
+        while not task.done() and time.monotonic() < end and not self.all_heard():
             if (why := self.exited()) is not None:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -142,40 +175,62 @@ class SitlFleet:
                 proc.wait(timeout=10)
 
 
-def run_mission(
+@contextlib.contextmanager
+def started_vehicles(
     scenario: Scenario,
     scenario_arg: str,
     drones: int,
     out_dir: Path,
     speedup: float,
     seed: int,
+    lockstep_bus: tuple[str, str] | None = None,
+    signing_key_file: Path | None = None,
+) -> Iterator[SitlFleet]:
+    """``drones`` vehicles started at once below their start positions; inside, SIGTERM
+    raises KeyboardInterrupt (as Ctrl-C); on the way out every vehicle is stopped.
+    ``lockstep_bus``: (``--zenoh`` endpoint, fleet name): the vehicles step on the ground
+    station's lockstep clock there (they wait for it to listen). ``signing_key_file``: the
+    vehicles sign with this key (protocol/signing.py) and refuse what is not."""
+    from gcs.search.starts import start_positions
+
+    clock_args = ()
+    if lockstep_bus is not None:
+        clock_args = ("--lockstep", "--zenoh", lockstep_bus[0], "--fleet", lockstep_bus[1])
+    fleet = SitlFleet(scenario_arg, out_dir, speedup, seed, clock_args, signing_key_file)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        fleet.start(start_positions(scenario, drones, seed))
+        yield fleet
+    finally:
+        fleet.stop()
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run_mission(
+    vehicles: SitlFleet,
+    scenario: Scenario,
+    speedup: float,
     sensor: str,
     listeners: list | None = None,
     gas_name: str = "PLUME",
     lockstep: LockstepSettings | None = None,
-    zenoh_spec: str = "off",
-    signing_key_file: Path | None = None,
 ) -> dict[str, Any]:
-    """Start the vehicles, fly, stop them; returns the summary (Ctrl-C or SIGTERM during
-    the flight end the mission with failure "interrupted (...)", see gcs/runner.py).
-    ``lockstep``: the vehicles step on the ground station's clock, joining its bus at
-    ``zenoh_spec`` (the ``--zenoh`` it listens on). ``signing_key_file``: the vehicles and
-    the ground station sign with this key (protocol/signing.py) and refuse what is not."""
-    clock_args = ()
-    if lockstep is not None:
-        clock_args = ("--lockstep", "--zenoh", zenoh_spec, "--fleet", lockstep.fleet)
-    fleet = SitlFleet(scenario_arg, out_dir, speedup, seed, clock_args, signing_key_file)
-    key = load_signing_key(str(signing_key_file)) if signing_key_file else None
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    """Fly ``vehicles`` (from :func:`started_vehicles`), then stop them; returns the summary
+    (Ctrl-C or SIGTERM during the flight end the mission with failure "interrupted (...)",
+    see gcs/runner.py). ``lockstep``: run the fleet's lockstep clock (the vehicles were
+    started with its bus). A vehicle that exits during the start watch raises LaunchError."""
+    from gcs.runner import fly
+    from protocol.mavlink import load_signing_key
+
+    key_file = vehicles.signing_key_file
+    key = load_signing_key(str(key_file)) if key_file else None
     try:
-        urls = fleet.start(start_positions(scenario, drones, seed))
-        flight = fly(scenario, urls, out_dir, speedup, sensor, drones, seed,
-                     signing_key=key, listeners=listeners, gas_name=gas_name,
-                     lockstep=lockstep)  # fmt: skip
-        return asyncio.run(fleet.watch_start(flight))
+        flight = fly(scenario, vehicles.urls(), vehicles.out_dir, speedup, sensor,
+                     len(vehicles.procs), vehicles.seed, signing_key=key, listeners=listeners,
+                     gas_name=gas_name, lockstep=lockstep, opened=vehicles.opened)  # fmt: skip
+        return asyncio.run(vehicles.watch_start(flight))
     finally:
-        fleet.stop()
-        signal.signal(signal.SIGTERM, previous)
+        vehicles.stop()
 
 
 def _raise_interrupt(*_args: object) -> None:

@@ -11,7 +11,7 @@ import asyncio
 import contextlib
 import logging
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +43,13 @@ async def fly(
     gas_name: str = DEFAULT_GAS_NAME,
     resume: Checkpoint | None = None,
     lockstep: LockstepSettings | None = None,
+    opened: Callable[[Fleet], None] | None = None,
 ) -> dict[str, Any]:
     """Open the vehicles, fly the scenario, close everything; returns the summary.
     ``resume``: go on from this checkpoint (gcs/checkpoint.py; its clock continues).
     ``lockstep``: run the fleet's lockstep clock (gcs/link/lockstep.py) instead of reading
-    sim time from free-running vehicles.
+    sim time from free-running vehicles. ``opened``: called with the Fleet once its links
+    are open (``plumefleet run``'s start watch follows which vehicles it has heard).
 
     Raises TransportError (before anything flies) for a URL that cannot be opened."""
     if resume is not None:
@@ -61,6 +63,8 @@ async def fly(
     authority = None
     with _interrupts_abort(mission):
         await fleet.open(urls)
+        if opened is not None:
+            opened(fleet)
         if lockstep is not None and isinstance(clock, LockstepClock):
             authority = LockstepAuthority(lockstep, clock, fleet, mission.expected, mission.event)
             authority.start()

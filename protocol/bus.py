@@ -30,7 +30,8 @@ key (under plumefleet/<fleet>/)  payload fields
 ``clock/grant``                the lockstep clock (``--lockstep``; its authority is the
                                ground station): seq (1, 2, ...), from_s, until_s (fleet sim
                                seconds: every vehicle may step from from_s to until_s, no
-                               further), sent {"<sysid>": MAVLink messages the ground
+                               further), step_s (until_s - from_s is a whole number of
+                               steps of step_s), sent {"<sysid>": MAVLink messages the ground
                                station has sent that vehicle so far, on the vehicle's own
                                count}, members [sysids the
                                barrier waits for]
@@ -38,7 +39,8 @@ key (under plumefleet/<fleet>/)  payload fields
                                null before its first: "I am here"), t_s (its clock in fleet
                                sim seconds, null before its first grant), sent and
                                received (MAVLink messages it has sent and received since
-                               boot), linked (bool: it has a MAVLink peer to send to)
+                               boot), marks [its sent at the end of each step but the
+                               last], linked (bool: it has a MAVLink peer to send to)
 =============================  =========================================================
 
 Lockstep, one round: the authority publishes a grant; each vehicle first reads its MAVLink
@@ -46,8 +48,11 @@ link until it has received ``sent[<sysid>]`` messages (the commands sent before 
 are applied before it steps), steps its physics to ``until_s``, sends the telemetry due,
 then publishes ``ready``. When every member is ready, the ground station reads its links
 until it holds every message each vehicle said it sent, hands them to the mission in sysid
-order, and its sim time becomes ``until_s``. A vehicle joins the barrier with its first
-``ready`` and leaves it when silent for a wall-time timeout (it is re-admitted when heard).
+order, and its sim time becomes ``until_s``. A grant of several steps is played back step by
+step: a vehicle notes its ``sent`` at each step's end (``marks``), and the ground station
+hands over each step's messages at that step's end (gcs/link/lockstep.py). A vehicle joins
+the barrier with its first ``ready`` and leaves it when silent for a wall-time timeout (it is
+re-admitted when heard).
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = [
+    "CONNECT_PREFIX",
     "DEFAULT_ENDPOINT",
     "ROOT",
     "VERSION",
@@ -74,6 +80,9 @@ __all__ = [
 
 ROOT = "plumefleet"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a ground station listens unless told
+# ``--zenoh connect:tcp/HOST:PORT``: join the bus at that endpoint (a zenoh router's, e.g.
+# ``plumefleet router``) and listen on nothing; the plain form has a ground station listen
+CONNECT_PREFIX = "connect:"
 VERSION = 1
 _FLEET_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -109,8 +118,11 @@ _KINDS: dict[str, tuple[str, tuple[str, ...]]] = {
     "summary": ("mission/summary", ("converged", "iterations")),
     "scenario": ("mission/scenario", ("source", "scenario")),
     "event": ("events", ("t", "text")),
-    "grant": ("clock/grant", ("seq", "from_s", "until_s", "sent", "members")),
-    "ready": ("clock/ready/{sysid}", ("sysid", "seq", "t_s", "sent", "received", "linked")),
+    "grant": ("clock/grant", ("seq", "from_s", "until_s", "step_s", "sent", "members")),
+    "ready": (
+        "clock/ready/{sysid}",
+        ("sysid", "seq", "t_s", "sent", "received", "marks", "linked"),
+    ),
 }
 _KIND_OF_TEMPLATE = {template: kind for kind, (template, _) in _KINDS.items()}
 _KEY_PATTERN = re.compile(
@@ -205,14 +217,16 @@ def decode(key: str, data: bytes) -> BusMessage:
 
 def joiner_config(spec: str) -> dict[str, str]:
     """zenoh config entries (key: JSON5 value, for ``zenoh.Config.insert_json5``) for a
-    process that joins the bus at ``--zenoh`` endpoint ``spec`` (``tcp/HOST:PORT``) as a zenoh
-    client of the peer (or router) listening there: no listening socket of its own, no
-    multicast scouting; what it publishes reaches every other client through that peer. A
-    client cannot open while nothing listens there: retry. A vehicle's lockstep clock uses
-    it (its zenoh import stays out of this module)."""
+    process that joins the bus at ``--zenoh`` endpoint ``spec`` (``tcp/HOST:PORT``, or the
+    same with CONNECT_PREFIX) as a zenoh client of the peer (or router) listening there: no
+    listening socket of its own, no multicast scouting; what it publishes reaches every other
+    client through that peer. A client cannot open while nothing listens there: retry. A
+    vehicle's lockstep clock uses it (its zenoh import stays out of this module), and so does
+    a ground station given ``connect:`` (a router between it and its vehicles: a router
+    forwards between its clients, not between two peers that never meet)."""
     return {
         "mode": '"client"',
         "scouting/multicast/enabled": "false",
         "listen/endpoints": "[]",
-        "connect/endpoints": json.dumps([spec]),
+        "connect/endpoints": json.dumps([spec.removeprefix(CONNECT_PREFIX)]),
     }

@@ -96,21 +96,29 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Open the link first, then import and build the vehicle: a ground station already
+    heart-beating this port is queued in the socket meanwhile, so the vehicle's first
+    HEARTBEAT (at boot) already goes to it rather than a heartbeat period later."""
     from protocol.mavlink import load_signing_key
-    from protocol.scenario import ScenarioError, load_scenario
     from sitl.link import LinkError, open_link
-    from sitl.profile import DEFAULT, STOCK_ARDUCOPTER
-    from sitl.vehicle import Vehicle
 
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
     )
     url = args.mavlink or f"udpin:127.0.0.1:{14540 + args.sysid}"
     try:
-        scenario = load_scenario(args.scenario)
         key = load_signing_key(args.signing_key) if args.signing_key else None
         link = open_link(url, args.sysid, key)
-    except (ScenarioError, LinkError, ValueError) as exc:
+    except (LinkError, ValueError) as exc:
+        return fail("sitl", exc)
+    from protocol.scenario import ScenarioError, load_scenario
+    from sitl.profile import DEFAULT, STOCK_ARDUCOPTER
+    from sitl.vehicle import Vehicle
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        link.close()
         return fail("sitl", exc)
     spawn = args.spawn or (0.0, 0.0, 0.0)
     if spawn[2] > 0.0:

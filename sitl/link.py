@@ -11,9 +11,16 @@ URLs (pymavlink's syntax, as ArduCopter SITL and MAVProxy users type them):
   a SiK telemetry radio.
 
 Every link has the same small interface (:class:`Link`): ``filenos()`` for the physics
-loop's ``select``, ``receive()`` returning ``(bytes, peer, decoder)`` for everything waiting,
-``send(bytes)`` to every peer, and ``close()``. Each peer has its own MAVLink decoder, so a
-frame split across reads decodes and one peer's garbage never corrupts another's stream.
+loop's ``select``, ``readable()`` (a zero-timeout poll: is anything waiting?), ``receive()``
+returning ``(bytes, peer, decoder)`` for everything waiting, ``send(frame)`` queuing one
+frame for every peer, ``flush()`` writing what is queued, and ``close()``. Each peer has its
+own MAVLink decoder, so a frame split across reads decodes and one peer's garbage never
+corrupts another's stream.
+
+Frames queued between two ``flush()`` calls leave together: on UDP as few datagrams as hold
+them, each at most ``MAX_DATAGRAM_BYTES`` (several whole frames, never a frame split; as
+ArduPilot's UDP driver flushes its buffer), on a stream in one write. The vehicle flushes at
+the end of every physics batch, so a frame waits at most one batch.
 Nothing here ever blocks: a stream peer whose output buffer is full loses whole frames
 (counted in ``send_drops``), as a telemetry radio does.
 """
@@ -21,6 +28,7 @@ Nothing here ever blocks: a stream peer whose output buffer is full loses whole 
 from __future__ import annotations
 
 import os
+import select
 import socket
 import time
 from collections.abc import Callable
@@ -37,6 +45,8 @@ MAX_DATAGRAMS_PER_POLL = 512
 MAX_PENDING_BYTES = 16384  # per stream peer: more waiting than this and new frames are dropped
 READ_CHUNK = 65536
 PORT_RETRY_S = 0.5  # a serial port that failed a read is left out of select this long
+MAX_DATAGRAM_BYTES = 1400  # frames per UDP datagram up to this: under a 1500-byte Ethernet
+#                            MTU with IP and UDP headers (and a tunnel's), so never fragmented
 
 Received = list[tuple[bytes, object, object]]
 
@@ -52,9 +62,13 @@ class Link(Protocol):
 
     def filenos(self) -> list[int]: ...
 
+    def readable(self) -> bool: ...
+
     def receive(self) -> Received: ...
 
-    def send(self, data: bytes) -> None: ...
+    def send(self, frame: bytes) -> None: ...
+
+    def flush(self) -> None: ...
 
     def close(self) -> None: ...
 
@@ -110,13 +124,22 @@ class UdpLink:
             self.peers[(host, port)] = _Peer(self._new_decoder())
         self.bytes_in = 0
         self.datagrams_in = 0
+        self.datagrams_out = 0  # datagrams sent (to each peer counted once)
         self.send_errors = 0
+        self._queued: list[bytes] = []  # frames for the next datagram
+        self._queued_bytes = 0
+        self._poll = select.poll()
+        self._poll.register(self.sock.fileno(), select.POLLIN)
 
     def _new_decoder(self):
         return new_codec(self.system_id, 1, self.signing_key)
 
     def filenos(self) -> list[int]:
         return [self.sock.fileno()]
+
+    def readable(self) -> bool:
+        """Whether a datagram is waiting (poll, no wait: far cheaper than a failed read)."""
+        return bool(self._poll.poll(0))
 
     def receive(self) -> Received:
         """Every datagram waiting, as (bytes, peer address, that peer's decoder)."""
@@ -141,8 +164,21 @@ class UdpLink:
             out.append((data, addr, peer.codec))
         return out
 
-    def send(self, data: bytes) -> None:
-        """Send one datagram to every current peer."""
+    def send(self, frame: bytes) -> None:
+        """Queue one frame for the next datagram (sent at once when it would not fit)."""
+        if self._queued_bytes + len(frame) > MAX_DATAGRAM_BYTES:
+            self.flush()
+        self._queued.append(frame)
+        self._queued_bytes += len(frame)
+
+    def flush(self) -> None:
+        """The queued frames as one datagram to every current peer."""
+        if not self._queued:
+            return
+        data = b"".join(self._queued)
+        self._queued.clear()
+        self._queued_bytes = 0
+        self.datagrams_out += 1
         now = time.monotonic()
         for addr in list(self.peers):
             if self.kind == "udpin" and now - self.peers[addr].last_seen > PEER_TIMEOUT_S:
@@ -168,13 +204,12 @@ class _StreamPeer:
         self.pending = bytearray()
         self.drops = 0
 
-    def send(self, frame: bytes) -> None:
-        """Queue one whole frame (dropped if the buffer is full) and write what fits."""
+    def queue(self, frame: bytes) -> None:
+        """Queue one whole frame (dropped if the buffer is full); :meth:`flush` writes it."""
         if len(self.pending) + len(frame) > MAX_PENDING_BYTES:
             self.drops += 1
         else:
             self.pending += frame
-        self.flush()
 
     def flush(self) -> None:
         """Write as much of the buffer as the stream takes now; OSError if it broke."""
@@ -221,6 +256,10 @@ class TcpServerLink:
     def filenos(self) -> list[int]:
         return [self.listener.fileno(), *(c.fileno() for c in self.clients)]
 
+    def readable(self) -> bool:
+        """Whether a client connects, sends or leaves (select, no wait)."""
+        return bool(select.select(self.filenos(), [], [], 0.0)[0])
+
     def _accept(self) -> None:
         while len(self.clients) < MAX_PEERS:
             try:
@@ -248,7 +287,6 @@ class TcpServerLink:
             peer = self.clients[sock]
             try:
                 data = sock.recv(READ_CHUNK)
-                peer.flush()
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:
@@ -260,11 +298,16 @@ class TcpServerLink:
             out.append((data, sock.getpeername(), peer.codec))
         return out
 
-    def send(self, data: bytes) -> None:
-        """One frame to every connected client; a client whose socket broke is dropped."""
+    def send(self, frame: bytes) -> None:
+        """Queue one frame for every connected client."""
+        for peer in self.clients.values():
+            peer.queue(frame)
+
+    def flush(self) -> None:
+        """Write what each client's buffer holds; a client whose socket broke is dropped."""
         for sock in list(self.clients):
             try:
-                self.clients[sock].send(data)
+                self.clients[sock].flush()
             except OSError:
                 self._drop(sock)
 
@@ -315,11 +358,15 @@ class SerialLink:
         """The port, unless a read just failed (select would report it ready at once)."""
         return [self._fd] if time.monotonic() >= self._retry_at else []
 
+    def readable(self) -> bool:
+        """Whether the port has bytes (or a hang-up) waiting (select, no wait)."""
+        fds = self.filenos()
+        return bool(fds and select.select(fds, [], [], 0.0)[0])
+
     def receive(self) -> Received:
         """What the port has, with the port's one decoder (many sysids may share it)."""
         try:
             data = os.read(self._fd, READ_CHUNK)
-            self.peer.flush()
         except (BlockingIOError, InterruptedError):
             return []
         except OSError:  # EIO: a USB adapter unplugged, a pseudo-terminal's other end closed
@@ -328,10 +375,14 @@ class SerialLink:
             return []
         return [(data, (self.device, self.baud), self.peer.codec)] if data else []
 
-    def send(self, data: bytes) -> None:
-        """One frame to the port; frames that do not fit the buffer are dropped."""
+    def send(self, frame: bytes) -> None:
+        """Queue one frame for the port; frames that do not fit the buffer are dropped."""
+        self.peer.queue(frame)
+
+    def flush(self) -> None:
+        """Write what the buffer holds (what the port does not take now waits)."""
         try:
-            self.peer.send(data)
+            self.peer.flush()
         except OSError:  # the device went away or its other end is closed
             self.peer.pending.clear()
             self.peer.drops += 1

@@ -25,6 +25,7 @@ __all__ = ["Grant", "LockstepClient", "LockstepError"]
 log = logging.getLogger("plumefleet.sitl")
 
 OPEN_RETRY_S = 0.5  # wall s between tries to reach the ground station's bus
+MAX_STEPS_PER_GRANT = 100_000  # a grant of more (or fewer than 1) steps is skipped as bad
 
 
 class LockstepError(RuntimeError):
@@ -33,12 +34,14 @@ class LockstepError(RuntimeError):
 
 @dataclass(frozen=True, slots=True)
 class Grant:
-    """One round: step from ``from_s`` to ``until_s`` (fleet sim seconds) after receiving
-    ``sent`` MAVLink messages from the ground station (None: it does not know us yet)."""
+    """One round: step from ``from_s`` to ``until_s`` (fleet sim seconds), a whole number
+    of steps of ``step_s``, after receiving ``sent`` MAVLink messages from the ground station
+    (None: it does not know us yet)."""
 
     seq: int
     from_s: float
     until_s: float
+    step_s: float
     sent: int | None
 
 
@@ -104,7 +107,10 @@ class LockstepClient:
             doc = decode(str(sample.key_expr), sample.payload.to_bytes()).payload
             sent = doc["sent"].get(str(self.sysid))
             grant = Grant(int(doc["seq"]), float(doc["from_s"]), float(doc["until_s"]),
-                          None if sent is None else int(sent))  # fmt: skip
+                          float(doc["step_s"]), None if sent is None else int(sent))  # fmt: skip
+            steps = (grant.until_s - grant.from_s) / grant.step_s if grant.step_s > 0.0 else 0.0
+            if not 1 <= round(steps) <= MAX_STEPS_PER_GRANT:
+                raise ValueError(f"{steps:g} steps of {grant.step_s:g} s")
         except (BusPayloadError, AttributeError, KeyError, TypeError, ValueError) as exc:
             log.warning("sysid %d: lockstep grant skipped: %s", self.sysid, exc)
             return
@@ -126,11 +132,18 @@ class LockstepClient:
         return grant
 
     def ready(
-        self, seq: int | None, t_s: float | None, sent: int, received: int, linked: bool
+        self,
+        seq: int | None,
+        t_s: float | None,
+        sent: int,
+        received: int,
+        linked: bool,
+        marks: list[int] | None = None,
     ) -> None:
-        """Publish "done with grant ``seq``" (None: "here, waiting for a first grant")."""
+        """Publish "done with grant ``seq``" (None: "here, waiting for a first grant");
+        ``marks``: messages sent by the end of each of the grant's steps but the last."""
         payload = {"sysid": self.sysid, "seq": seq, "t_s": t_s, "sent": sent,
-                   "received": received, "linked": linked}  # fmt: skip
+                   "received": received, "marks": marks or [], "linked": linked}  # fmt: skip
         self._publisher.put(encode("ready", payload))
 
     def close(self) -> None:

@@ -2,7 +2,10 @@
 
 Both loops are built on one core, :meth:`Vehicle.advance_to`: step physics in whole steps up
 to a sim time, in batches of SERVICE_STEPS, and after each batch update the mission protocol
-and send the telemetry due (reading the link too when free-running).
+and send the telemetry due (reading the link too when free-running, only when a poll says a
+datagram waits). Everything sent in a batch (replies and telemetry) leaves at its end in one
+write: on UDP one datagram holding several frames (sitl.link), so no frame waits longer than
+one batch and a batch with nothing due sends nothing.
 
 - Free-running (the default) keeps sim time at ``speedup`` x wall time: it advances to where
   the wall clock says sim time is, reads the link, and sleeps in ``select`` until the next
@@ -132,7 +135,8 @@ class Vehicle:
 
     # -- services for handlers -----------------------------------------------------------------
     def send(self, msg) -> None:
-        """Encode and send one message to every peer."""
+        """Encode one message (once, for every peer) and queue it on the link; it leaves at
+        the end of the batch (:meth:`advance_to`) or of the loop's turn."""
         self.sent += 1
         self.link.send(frame(msg, self.codec))
 
@@ -223,18 +227,21 @@ class Vehicle:
     def advance_to(self, t_s: float, read_link: bool) -> None:
         """Step physics in whole steps up to sim time ``t_s`` (s since boot), in batches
         that end on multiples of SERVICE_STEPS steps; after each batch read the link (if
-        ``read_link``), update the mission protocol and send the telemetry due."""
+        ``read_link`` and a datagram waits), update the mission protocol, send the telemetry
+        due and flush the link (what the batch sent leaves together)."""
         ap = self.autopilot
+        link = self.link
         target = math.floor(t_s / ap.sim.dt + 1e-6)
         while self.steps < target:
             n = min(target - self.steps, SERVICE_STEPS - self.steps % SERVICE_STEPS)
             ap.advance(n)
             self.steps += n
             if self.steps % SERVICE_STEPS == 0:
-                if read_link:
+                if read_link and link.readable():
                     self.receive()
                 self.missions.update()
                 self.send_due_telemetry()
+                link.flush()
 
     def run(self, lockstep: LockstepClient | None = None) -> None:
         """Fly until SIGINT/SIGTERM, free-running or on ``lockstep``'s grants."""
@@ -252,6 +259,7 @@ class Vehicle:
                      self.autopilot.time_s, dict(self.counters))  # fmt: skip
             if lockstep is not None:
                 lockstep.close()
+            self.link.flush()
             self.link.close()
 
     def _run_free(self) -> None:
@@ -274,7 +282,9 @@ class Vehicle:
                         4, f"SITL: cannot keep up with speedup {self.speedup:g}, sim time slowed"
                     )
             self.advance_to(target, read_link=True)
-            self.receive()
+            if self.link.readable():
+                self.receive()
+            self.link.flush()  # the replies to what just came
             batch_s = SERVICE_STEPS * dt
             next_batch = (self.steps // SERVICE_STEPS + 1) * batch_s
             due = self.telemetry.next_due_s  # nothing to send before it: nap to its batch
@@ -296,14 +306,22 @@ class Vehicle:
             if grant is None:
                 if offset is None:
                     self.receive()
+                    self.link.flush()
                     clock.ready(None, None, self.sent, self.received, self._linked())
                 continue
             if offset is None:
                 offset = round(grant.from_s / dt) - self.steps
             self._drain(grant.sent)
+            start = round(grant.from_s / dt) - offset  # several steps: sent noted after each
+            per_step = round(grant.step_s / dt)
+            marks = []
+            for k in range(1, round((grant.until_s - grant.from_s) / grant.step_s)):
+                self.advance_to((start + k * per_step) * dt, read_link=False)
+                marks.append(self.sent)
             self.advance_to((round(grant.until_s / dt) - offset) * dt, read_link=False)
             t_s = (self.steps + offset) * dt
-            clock.ready(grant.seq, t_s, self.sent, self.received, self._linked())
+            self.link.flush()  # every message counted in the answer is on its way
+            clock.ready(grant.seq, t_s, self.sent, self.received, self._linked(), marks)
 
     def _linked(self) -> bool:
         """Whether our messages reach the ground station: it has spoken to us, or the
@@ -331,4 +349,5 @@ class Vehicle:
                 log.warning("sysid %d: %d message(s) from the ground station never came",
                             self.system_id, missing)  # fmt: skip
                 return
+            self.link.flush()  # replies to what came so far, while waiting for the rest
             select.select(self.link.filenos(), [], [], wait)

@@ -29,6 +29,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from mavclient import frames_of
+
 __all__ = ["LossyProxy", "ProxyProcess"]
 
 
@@ -77,6 +79,8 @@ class LossyProxy:
             return
         copies = 2 if self.rng.random() < self.duplicate else 1
         self.stats[f"{way}_duplicated"] += copies - 1
+        if copies > 1:  # the MAVLink frames copied (our sitl packs a batch into a datagram)
+            self.stats[f"{way}_duplicated_frames"] += len(frames_of(data))
         now = time.monotonic()
         for _ in range(copies):
             delay = self.rng.uniform(self.delay_s - self.jitter_s, self.delay_s + self.jitter_s)

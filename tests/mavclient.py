@@ -67,10 +67,11 @@ class SitlProcess:
 
     def __init__(
         self, tmp: Path, sysid: int = 1, speedup: float = 5.0, extra=(), port=None,
-        die_with_parent: bool = False,
+        die_with_parent: bool = False, cwd: Path = ROOT,
     ):  # fmt: skip
         """``die_with_parent``: the child gets SIGTERM if the test process dies without
-        cleaning up (e.g. a native library aborts it); create it from the main thread then."""
+        cleaning up (e.g. a native library aborts it); create it from the main thread then.
+        ``cwd``: the tree whose ``sitl`` runs (a benchmark's baseline checkout)."""
         self.port = port or free_udp_port()
         self.params = tmp / f"params-{sysid}.json"
         self.log = tmp / f"sitl-{sysid}.log"
@@ -91,7 +92,7 @@ class SitlProcess:
         ]
         self._log_file = self.log.open("w")
         self.proc = subprocess.Popen(
-            cmd, cwd=ROOT, stdout=self._log_file, stderr=subprocess.STDOUT,
+            cmd, cwd=cwd, stdout=self._log_file, stderr=subprocess.STDOUT,
             preexec_fn=die_with_parent_process if die_with_parent else None,
         )  # fmt: skip
 
@@ -330,3 +331,19 @@ class UdpRelay:
     def close(self) -> None:
         self._stop.set()
         self.sock.close()
+
+
+def frames_of(datagram: bytes) -> list[bytes]:
+    """The MAVLink 2 frames one datagram holds, split by their headers alone (length byte,
+    signed flag), as the vehicle packs a batch's frames into one datagram (sitl.link). Bytes
+    that are not a whole MAVLink 2 frame (garbage, a cut frame) come last, as one piece."""
+    out, i = [], 0
+    while i + 12 <= len(datagram) and datagram[i] == 0xFD:
+        n = 12 + datagram[i + 1] + (13 if datagram[i + 2] & 1 else 0)
+        if i + n > len(datagram):
+            break
+        out.append(datagram[i : i + n])
+        i += n
+    if i < len(datagram):
+        out.append(datagram[i:])
+    return out

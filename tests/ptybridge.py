@@ -19,6 +19,8 @@ import time
 import tty
 from collections import deque
 
+from mavclient import frames_of
+
 from protocol.mavlink import new_codec
 
 __all__ = ["PtyCable", "Radio", "open_pty"]
@@ -124,7 +126,8 @@ class Radio:
                 continue
             if len(data) > 5 and data[0] == 0xFD:  # MAVLink 2: sysid at byte 5
                 self.vehicles[data[5]] = addr
-            self._offer(data, 0)  # one datagram is one frame from our sitl
+            for frame in frames_of(data):  # our sitl packs a batch's frames into a datagram
+                self._offer(frame, 0)
 
     def _from_ground(self) -> None:
         try:

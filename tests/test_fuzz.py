@@ -38,6 +38,7 @@ from mavclient import (
     TWO_DRONES,
     Gcs,
     SitlProcess,
+    frames_of,
     free_udp_port,
     mav,
     spawn_args,
@@ -259,11 +260,10 @@ class Monitor:
                     data = self.sock.recv(65536)
                 except (BlockingIOError, InterruptedError):
                     break
-                if len(data) < 12 or data[0] != 0xFD:
-                    continue
-                if int.from_bytes(data[7:10], "little") in self.WATCHED:
-                    for m in self.decoder.parse_buffer(data) or []:
-                        self._take(m)
+                for frame in frames_of(data):  # a datagram holds a batch's frames
+                    if frame[0] == 0xFD and int.from_bytes(frame[7:10], "little") in self.WATCHED:
+                        for m in self.decoder.parse_buffer(frame) or []:
+                            self._take(m)
 
     def _take(self, m) -> None:
         if m.get_srcSystem() != VEHICLE:
@@ -326,17 +326,17 @@ def exit_counters(sitl: SitlProcess) -> tuple[float, Counter]:
     return float(found.group(1)), Counter(ast.literal_eval(found.group(2)))
 
 
-def send_paced(datagrams: list[bytes], port: int, chunk: int = 64) -> int:
+def send_paced(datagrams: list[bytes], port: int, chunk: int = 64, high_water: int = 32768) -> int:
     """Send every datagram to 127.0.0.1:``port`` from one socket, ``chunk`` at a time, each
-    chunk once the vehicle's receive queue has room (so the kernel drops none); returns the
-    socket's drop count added meanwhile."""
+    chunk once the receiver's queue holds at most ``high_water`` bytes (so the kernel drops
+    none); returns the socket's drop count added meanwhile."""
     attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     attacker.bind(("127.0.0.1", 0))
     _, drops0 = udp_socket_stats(port)
     try:
         for i in range(0, len(datagrams), chunk):
             end = time.monotonic() + 30.0
-            while udp_socket_stats(port)[0] > 32768 and time.monotonic() < end:
+            while udp_socket_stats(port)[0] > high_water and time.monotonic() < end:
                 time.sleep(0.002)
             for data in datagrams[i : i + chunk]:
                 attacker.sendto(data, ("127.0.0.1", port))
@@ -456,7 +456,9 @@ def test_a_setpoint_flood_is_cut_to_50_hz_and_never_followed_out_of_bounds(tmp_p
 
 
 STRANGER = 77  # the attacker's system id at the ground station: no vehicle of the mission
-GCS_DATAGRAMS = 30_000  # a GCS drains 1,000-3,000 a second on a busy machine
+GCS_DATAGRAMS = 100_000  # at load 30 the GCS takes 4,000-16,000 a wall second (was 1,000-3,000)
+# the GCS widens its receive buffer to 4 MiB (gcs/link/transport.py): keep it busy, not full
+GCS_CHUNK, GCS_HIGH_WATER = 256, 1 << 20
 ENDLESS_SEARCH = TWO_DRONES.replace("max_iterations = 150", "max_iterations = 5000") + (
     "[convergence]\nmin_iterations = 5000\n"
 )
@@ -480,7 +482,7 @@ def expected_gcs_counts(datagrams: list[bytes]) -> DecodeStats:
 
 
 def test_the_ground_station_counts_every_hostile_datagram_and_flies_on(tmp_path):
-    """The same kinds of datagram (30,000, from system 77) at a listening GCS's port during
+    """The same kinds of datagram (100,000, from system 77) at a listening GCS's port during
     a two-drone search that does not end by itself: the search goes on, the GCS heart-beats
     on (no GCS failsafe) with every vehicle in the swarm, nothing raises; stopped with
     SIGINT, summary.json's link_decode holds exactly what the attack's bad data decodes to
@@ -544,11 +546,16 @@ def test_the_ground_station_counts_every_hostile_datagram_and_flies_on(tmp_path)
         assert iterations(), "".join(lines[-30:])
         first = iterations()[-1]
         try:
-            drops = send_paced(datagrams, port)
+            sent_wall = time.monotonic()
+            drops = send_paced(datagrams, port, GCS_CHUNK, GCS_HIGH_WATER)
+            sent_wall = time.monotonic() - sent_wall
         except AssertionError as exc:  # the GCS's socket went away: it ended
             raise AssertionError(f"{exc}; the GCS said:\n" + "".join(lines[-40:])) from None
         time.sleep(1.0)
         during = iterations()[-1] - first
+        # what the vehicles logged while the GCS flew them (once it is stopped they run their
+        # failsafe FS_GCS_TIMEOUT later, and a busy machine can take that long to stop them)
+        flown_logs = [s.log.read_text() for s in sitls]
         gcs.send_signal(signal.SIGINT)
         gcs.wait(timeout=60)
         reader.join(timeout=10)
@@ -564,14 +571,15 @@ def test_the_ground_station_counts_every_hostile_datagram_and_flies_on(tmp_path)
     assert during >= 3, during  # the search went on under the attack
     # the GCS heart-beat on (no vehicle ran its GCS failsafe) and kept every vehicle; one
     # starved out for 1.5 wall s by a machine at load 40 is dropped and taken back at once
-    for s in sitls:
-        assert "GCS failsafe" not in s.log.read_text(), s.log.read_text()[-2000:]
+    for flown in flown_logs:
+        assert "GCS failsafe" not in flown, flown[-2000:]
     assert all(v["in_swarm"] for v in summary["vehicles"].values()), summary["vehicles"]
     lost = {k: v["lost"] for k, v in summary["vehicles"].items()}
     assert summary["link_decode"][url] == expected, (summary["link_decode"], expected)
     assert summary["strangers"] == [STRANGER]
     print(
-        f"gcs fuzz: {len(datagrams)} datagrams over {during} iterations, lost {lost}; counted "
+        f"gcs fuzz: {len(datagrams)} datagrams in {sent_wall:.1f} wall s over {during} "
+        f"iterations, lost {lost}; counted "
         f"{expected['malformed']} pieces of bad data, "
         f"{sum(expected['unknown_ids'].values())} unknown ids; tick lateness "
         f"{summary['gcs_tick_late_ms']}"

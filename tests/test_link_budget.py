@@ -2,7 +2,8 @@
 
 MAVLink 2 frame = 10 header + payload + 2 checksum (+ 13 signature): HEARTBEAT 9 -> 21,
 LOCAL_POSITION_NED 28 -> 40, ATTITUDE 28 -> 40, SET_POSITION_TARGET_LOCAL_NED 53 -> 65.
-Per vehicle and vehicle second the load is: streams + 2 heartbeats (42) + targets x 65.
+Per vehicle and vehicle second the load is: streams + heartbeats (the vehicle's 1 Hz and the
+GCS's 2 Hz: 63) + targets x 65.
 """
 
 import pytest
@@ -44,51 +45,51 @@ def test_capacity_is_8n1_less_headroom():
 
 
 def test_load_counts_streams_heartbeats_and_targets_in_wall_time():
-    # 6 x (10 x 40 + 42 + 10 x 65) = 6 x 1092
-    assert link_load_bytes_per_s({LPN: 10.0}, 10.0, 6, 1.0) == 6552.0
-    assert link_load_bytes_per_s({LPN: 10.0}, 10.0, 6, 2.0) == 13104.0  # speedup 2
+    # 6 x (10 x 40 + 63 + 10 x 65) = 6 x 1113
+    assert link_load_bytes_per_s({LPN: 10.0}, 10.0, 6, 1.0) == 6678.0
+    assert link_load_bytes_per_s({LPN: 10.0}, 10.0, 6, 2.0) == 13356.0  # speedup 2
 
 
 def test_a_plan_that_fits_keeps_every_rate():
-    plan = plan_budget(WISHES, 10.0, 115200, 1)  # 1492 B/s of 8640
+    plan = plan_budget(WISHES, 10.0, 115200, 1)  # 1513 B/s of 8640
     assert plan.fits and plan.rates_hz == {LPN: 10.0, "ATTITUDE": 10.0}
-    assert plan.guard_send_hz == 10.0 and plan.load_bytes_per_s == 1492.0
+    assert plan.guard_send_hz == 10.0 and plan.load_bytes_per_s == 1513.0
 
 
 def test_optional_streams_shrink_first():
-    # 6 x 1492 = 8952 > 8640; without ATTITUDE 6552; k = 312 / 2400 = 0.13
+    # 6 x 1513 = 9078 > 8640; without ATTITUDE 6678; ATTITUDE gets 1962 / (6 x 40) = 8.175 Hz
     plan = plan_budget(WISHES, 10.0, 115200, 6)
     assert plan.fits
     assert plan.rates_hz[LPN] == 10.0 and plan.guard_send_hz == 10.0
-    assert plan.rates_hz["ATTITUDE"] == pytest.approx(8.7)
+    assert plan.rates_hz["ATTITUDE"] == pytest.approx(1962 / 240)
     assert plan.load_bytes_per_s == pytest.approx(8640.0)
 
 
 def test_then_needed_streams_shrink_towards_their_floor():
-    # 4 vehicles, 57600: no ATTITUDE 4 x 1092 = 4368 > 4320; per vehicle 1080 = 692 + 40 r
+    # 4 vehicles, 57600: no ATTITUDE 4 x 1113 = 4452 > 4320; per vehicle 1080 = 713 + 40 r
     plan = plan_budget(WISHES, 10.0, 57600, 4)
     assert plan.fits and plan.rates_hz["ATTITUDE"] == 0.0
-    assert plan.rates_hz[LPN] == pytest.approx(9.7)
+    assert plan.rates_hz[LPN] == pytest.approx(367 / 40)
     assert plan.guard_send_hz == 10.0
 
 
 def test_then_the_guard_sends_fewer_targets():
-    # 6 vehicles, 57600: LPN at its floor 2 Hz: per vehicle 720 = 80 + 42 + 65 g
+    # 6 vehicles, 57600: LPN at its floor 2 Hz: per vehicle 720 = 80 + 63 + 65 g
     plan = plan_budget(WISHES, 10.0, 57600, 6)
     assert plan.fits and plan.rates_hz == {LPN: 2.0, "ATTITUDE": 0.0}
-    assert plan.guard_send_hz == pytest.approx(9.2)
-    # at speedup 2 the same link gives each vehicle half: 360 = 122 + 65 g
+    assert plan.guard_send_hz == pytest.approx(577 / 65)
+    # at speedup 2 the same link gives each vehicle half: 360 = 143 + 65 g
     plan = plan_budget(WISHES, 10.0, 57600, 6, speedup=2.0)
-    assert plan.guard_send_hz == pytest.approx(238 / 65)
+    assert plan.guard_send_hz == pytest.approx(217 / 65)
 
 
 def test_a_plan_that_cannot_fit_says_so_in_one_line():
-    # floors: 6 x 5 x (80 + 42 + 65) = 5610 > 4320
+    # floors: 6 x 5 x (80 + 63 + 65) = 6240 > 4320
     plan = plan_budget(WISHES, 10.0, 57600, 6, speedup=5.0)
     assert not plan.fits
     assert plan.rates_hz == {LPN: 2.0, "ATTITUDE": 0.0} and plan.guard_send_hz == 1.0
-    assert plan.load_bytes_per_s == 5610.0
-    assert "\n" not in plan.problem and "5610 B/s" in plan.problem and "4320" in plan.problem
+    assert plan.load_bytes_per_s == 6240.0
+    assert "\n" not in plan.problem and "6240 B/s" in plan.problem and "4320" in plan.problem
 
 
 def test_vehicles_on_one_link_share_it_and_quiet_streams_are_planned_off():
@@ -97,10 +98,10 @@ def test_vehicles_on_one_link_share_it_and_quiet_streams_are_planned_off():
     plans = plan_links(vehicles, {LPN: StreamWish(10.0, True)}, 10.0, baud=None)
     assert set(plans) == {1, 2} and plans[1] is plans[2]  # no baud for the cable
     assert plans[1].rates_hz["NAMED_VALUE_FLOAT"] == 0.0
-    # 2 x 1092 = 2184 <= 4320: fits untouched
-    assert plans[1].rates_hz[LPN] == 10.0 and plans[1].load_bytes_per_s == 2184.0
+    # 2 x 1113 = 2226 <= 4320: fits untouched
+    assert plans[1].rates_hz[LPN] == 10.0 and plans[1].load_bytes_per_s == 2226.0
     plans = plan_links(vehicles, {LPN: StreamWish(10.0, True)}, 10.0, baud=57600)
-    assert plans[3].load_bytes_per_s == 1092.0  # [link] baud: every link, each its own
+    assert plans[3].load_bytes_per_s == 1113.0  # [link] baud: every link, each its own
 
 
 def test_target_pacer_limits_the_rate_and_skips_unchanged_targets():

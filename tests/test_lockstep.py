@@ -1,7 +1,8 @@
 """Lockstep (issue 10 items 1-3): ``plumefleet run --lockstep --speedup max`` with real sitl
 processes, MAVLink on 127.0.0.1 and the clock over zenoh. Two runs with one seed give the
-same samples.csv byte for byte and the same summary.json but for its wall-clock figures; a
-bus subscriber sees every vehicle answer every round at exactly the round's end; a vehicle
+same samples.csv byte for byte and the same summary.json but for its wall-clock figures, the
+second with every round a single step (no merged rounds: merging must change nothing); a bus
+subscriber sees every vehicle answer every round at exactly the round's end; a vehicle
 killed in flight leaves the barrier and is judged lost in sim time."""
 
 import json
@@ -19,7 +20,7 @@ import zenoh
 from mavclient import ROOT, pids_with_args, run_plumefleet, stop_process
 
 from gcs.launcher import START_WATCH_WALL_S, free_tcp_port
-from gcs.mission import HEARTBEAT_PERIOD_SIM_S, LOST_AFTER_HEARTBEATS
+from gcs.link.link_loss import HEARTBEAT_PERIOD_SIM_S, LOST_AFTER_HEARTBEATS
 from protocol.bus import decode, joiner_config
 
 CONTROL_PERIOD_S = 1.0 / 500.0  # the vehicle's controller (sitl/control/gains.py rate_hz)
@@ -42,6 +43,9 @@ ITERATION = re.compile(r"iteration +(\d+)/\d+")
 # summary.json keys that measure wall time and so differ between two identical runs
 WALL_KEYS = {"wall_time_s", "sim_wall_ratio"}
 CLOCK_WALL_KEYS = {"round_wall_ms"}
+CLOCK_SCHEDULE_KEYS = {"rounds"}  # grants: fewer when steps merge, the steps are the same
+# ``plumefleet ARGS`` with every lockstep round one step (gcs/link/lockstep.py MERGE_MAX_S)
+SINGLE_STEPS = "import sys, gcs.link.lockstep as m; m.MERGE_MAX_S = 0.0; import gcs.cli as c; "
 VEHICLE_CLOCK_WALL_KEYS = {"sim_wall_ratio"}
 
 
@@ -100,7 +104,8 @@ def _comparable(summary: dict) -> dict:
     out = {k: v for k, v in summary.items() if k not in WALL_KEYS}
     if "link_decode" in out:
         out["link_decode"] = list(out["link_decode"].values())
-    out["clock"] = {k: v for k, v in summary["clock"].items() if k not in CLOCK_WALL_KEYS}
+    out["clock"] = {k: v for k, v in summary["clock"].items()
+                    if k not in CLOCK_WALL_KEYS | CLOCK_SCHEDULE_KEYS}  # fmt: skip
     out["vehicles"] = {
         sysid: {**v, "clock": {k: x for k, x in v["clock"].items()
                                if k not in VEHICLE_CLOCK_WALL_KEYS}}
@@ -123,7 +128,9 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
             watcher.close()
     finally:
         stop_process(run)
-    second = run_plumefleet(*_run_args(scenario, tmp_path / "b"), timeout=400)
+    single = SINGLE_STEPS + f"sys.exit(c.main({_run_args(scenario, tmp_path / 'b')!r}))"
+    second = subprocess.run([sys.executable, "-c", single], cwd=ROOT, capture_output=True,
+                            text=True, timeout=400)  # fmt: skip
     assert run.returncode in (0, 1), err[-2000:]
     assert second.returncode == run.returncode, second.stderr[-2000:]
     a = json.loads((tmp_path / "a" / "summary.json").read_text())
@@ -137,23 +144,31 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
     assert a["wall_time_s"] > 0 and a["sim_wall_ratio"] > 0  # measured, not assumed
     clock = a["clock"]
     assert clock["lockstep"] and clock["drops"] == 0 and clock["lost_messages"] == 0
-    assert clock["rounds"] == pytest.approx(a["sim_time_s"] / clock["step_s"], abs=1)
+    steps = a["sim_time_s"] / clock["step_s"]
+    assert clock["early_wakes"] == 0
+    assert clock["rounds"] < steps / 2  # most rounds merge steps ...
+    assert b["clock"]["rounds"] == pytest.approx(steps, abs=1)  # ... none in the single run
     assert clock["skew_max_s"] <= CONTROL_PERIOD_S
 
     # what an outside subscriber saw: each answer at exactly its round's end, none ahead
     grants, readies = watcher.grants, [r for r in watcher.readies if r["seq"] is not None]
-    assert len(grants) > 1000 and len(readies) > 3000, (len(grants), len(readies))
+    assert len(grants) > 300 and len(readies) > 900, (len(grants), len(readies))
     by_seq: dict[int, list[float]] = {}
     for r in readies:
         grant = grants.get(r["seq"])
         if grant is not None:
             assert r["t_s"] == pytest.approx(grant["until_s"], abs=1e-9)
+            steps = (grant["until_s"] - grant["from_s"]) / grant["step_s"]
+            assert len(r["marks"]) == round(steps) - 1  # its sent after each step but the last
+            assert r["marks"] == sorted(r["marks"]) and all(m <= r["sent"] for m in r["marks"])
             by_seq.setdefault(r["seq"], []).append(r["t_s"])
     full = [ts for ts in by_seq.values() if len(ts) == 3]
-    assert len(full) > 1000
+    assert len(full) > 300
     assert max(max(ts) - min(ts) for ts in full) <= CONTROL_PERIOD_S
-    steps = {round(g["until_s"] - g["from_s"], 9) for g in grants.values()}
-    assert steps == {clock["step_s"]}
+    steps = [(g["until_s"] - g["from_s"]) / clock["step_s"] for g in grants.values()]
+    assert all(g["step_s"] == clock["step_s"] for g in grants.values())
+    assert all(n == pytest.approx(round(n), abs=1e-6) and round(n) >= 1 for n in steps)
+    assert max(steps) > 1.5  # some rounds merged steps
     seqs = sorted(grants)
     assert seqs == list(range(seqs[0], seqs[-1] + 1))  # no round skipped
 
@@ -283,3 +298,36 @@ def test_lockstep_clock_wakes_sleepers_in_deadline_order_and_times_out_in_sim_ti
         return woke
 
     assert asyncio.run(scenario()) == ["b@0.06", "a@0.1", "c@0.1", "timeout@1"]
+
+
+def test_lockstep_clock_names_its_next_deadline_and_its_waits_on_messages():
+    """What the barrier merges rounds by: the earliest deadline (an idle task's is none) and
+    how many waits on a message are open."""
+    import asyncio
+
+    from gcs.link.clock import LockstepClock
+
+    async def scenario() -> None:
+        clock = LockstepClock()
+        ack = asyncio.get_running_loop().create_future()
+        woke: list[str] = []
+
+        async def nap(name: str, sim_s: float, idle: bool = False) -> None:
+            await (clock.idle(sim_s) if idle else clock.sleep(sim_s))
+            woke.append(f"{name}@{clock.now():g}")
+
+        tasks = [asyncio.create_task(c) for c in (nap("guard", 0.1), nap("view", 0.03, idle=True),
+                                                  clock.wait_for(ack, 1.0))]  # fmt: skip
+        await asyncio.sleep(0)
+        assert clock.open_waits == 1
+        assert clock.next_wake_s() == pytest.approx(0.1)  # not the idle 0.03
+        clock.set_time(0.12)  # one merged round to the guard's deadline and past the view's
+        clock.wake_due()
+        await asyncio.sleep(0)
+        assert woke == ["view@0.12", "guard@0.12"]  # in deadline order
+        assert clock.next_wake_s() == pytest.approx(1.0)  # the acknowledgement's timeout
+        ack.set_result(0)
+        assert await tasks[2] == 0
+        assert clock.open_waits == 0 and clock.next_wake_s() == math.inf
+
+    asyncio.run(scenario())

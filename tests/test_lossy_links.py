@@ -41,10 +41,10 @@ LATE_DARK_WALL_S = 9.0  # 45 sim s: longer than a command's deadline (30 sim s) 
 # at least 60 iterations (12 wall s) of search, so that the swarm refines its best well
 # within 0.5 m whatever the losses cost it
 LOSSY_SCENARIO = SIX + "[convergence]\nmin_iterations = 60\n"
-# room to converge after a round of drop-outs that takes much of the search, and at least 80
+# room to converge after a round of drop-outs that takes much of the search, and at least 110
 # iterations: the late vehicle 6 (configured, armed, taken off through a lossy link) joins
 DROP_OUT_SCENARIO = SIX.replace("max_iterations = 120", "max_iterations = 250") + (
-    "[convergence]\nmin_iterations = 80\n")  # fmt: skip
+    "[convergence]\nmin_iterations = 110\n")  # fmt: skip
 COUNTERS = re.compile(r"counters (\{.*\})")
 
 
@@ -180,7 +180,7 @@ def _proxy_figures(proxies) -> dict:
     dropped = total["up_dropped"] + total["down_dropped"]
     return {"datagrams": sent, "dropped": dropped, "dark": total["up_dark"] + total["down_dark"],
             "duplicated": total["up_duplicated"] + total["down_duplicated"],
-            "duplicated_down": total["down_duplicated"],
+            "duplicated_down": total["down_duplicated_frames"],
             "held": total["up_held"] + total["down_held"]}  # fmt: skip
 
 
@@ -215,8 +215,8 @@ def test_six_drones_on_lossy_links_converge_and_land(tmp_path):
     counters = [_counters(s) for s in sitls]
     stale = sum(c.get("targets_stale", 0) for c in counters)
     assert retries > 0 and stale > 0, (retries, stale)
-    # the GCS ignored the proxy's copies towards it, and nothing else (a few may have come
-    # before their vehicle's first heartbeat, or been in flight at the end)
+    # the GCS ignored the proxy's copies of frames towards it, and nothing else (a few may
+    # have come before their vehicle's first heartbeat, or been in flight at the end)
     assert 0.9 * figures["duplicated_down"] <= duplicates <= figures["duplicated_down"], figures
     print(f"lossy links: error {summary['error_m']:.3f} m, {summary['iterations']} iterations, "
           f"{retries} command retries, {duplicates} duplicates ignored by the GCS, {stale} "

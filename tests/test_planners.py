@@ -16,7 +16,13 @@ import pytest
 
 from gcs.planners import PLANNERS, Observation, make_planner
 from gcs.planners.formation import MARGIN, formation_targets
-from gcs.planners.gradient import fit_log_quadratic, quadratic_peak
+from gcs.planners.gradient import (
+    block_jackknife_sigma,
+    fit_log_quadratic,
+    fit_mean_quadratic,
+    peak_sigma,
+    quadratic_peak,
+)
 from gcs.planners.infotaxis import information_gain, profile_fit
 from protocol.scenario import PLANNER_NAMES, load_scenario
 from sitl.environment import GaussianPlume
@@ -63,6 +69,68 @@ def test_log_of_the_paper_plume_fits_its_sigmas_and_peak():
     np.testing.assert_allclose(np.diag(h), [-1 / 900, -1 / 400], rtol=1e-6)
     assert abs(h[0, 1]) < 1e-10
     np.testing.assert_allclose(centre[1:] + quadratic_peak(g, h), [0.0, -20.0], atol=1e-6)
+
+
+def test_mean_fit_finds_an_intermittent_field_s_peak_where_the_log_fit_does_not():
+    # readings of a field that is there only now and then (probability p, more often near the
+    # peak), mean / p when it is: E[reading] is the bump exp(-1/2 |(u - c) / s|^2) exactly,
+    # sampled mostly on one side of c. Over 20 draws the mean fit's peak is c (its scatter is
+    # what its model sigma says); the log fit of the readings above a floor is pulled 0.4 m
+    # toward where the field was seldom.
+    c, s = np.array([1.0, -0.5]), np.array([3.0, 2.0])
+    mean_fit, log_fit, sigma = [], [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        u = rng.uniform([-6.0, -5.0], [3.0, 4.0], (3000, 2))
+        mean = np.exp(-0.5 * (((u - c) / s) ** 2).sum(axis=1))
+        p = 0.1 + 0.8 * mean
+        y = np.where(rng.random(len(u)) < p, mean / p, 0.0)
+        _, g, h, cov = fit_mean_quadratic(u, y)
+        mean_fit.append(quadratic_peak(g, h))
+        sigma.append(peak_sigma(g, h, cov))
+        ok = y > 0.05 * y.max()
+        _, g, h, _ = fit_log_quadratic(u[ok], np.log(y[ok]))
+        log_fit.append(quadratic_peak(g, h))
+    mean_fit, log_fit, sigma = np.array(mean_fit), np.array(log_fit), np.array(sigma)
+    assert np.all(np.abs(mean_fit.mean(axis=0) - c) < 3.0 * sigma.mean(axis=0) / math.sqrt(20))
+    np.testing.assert_allclose(mean_fit.std(axis=0), sigma.mean(axis=0), rtol=0.4)
+    assert c[0] - log_fit[:, 0].mean() > 0.3
+
+
+def test_mean_fit_is_exact_on_a_steady_gaussian():
+    rng = np.random.default_rng(6)
+    u = rng.uniform(-8.0, 8.0, (60, 2))
+    y = 0.3 * np.exp(-0.5 * ((u[:, 0] - 1.5) ** 2 / 9.0 + (u[:, 1] + 2.0) ** 2 / 4.0))
+    a, g, h, cov = fit_mean_quadratic(u, y)
+    assert a + 0.5 * g @ quadratic_peak(g, h) == pytest.approx(math.log(0.3), abs=1e-9)
+    np.testing.assert_allclose(quadratic_peak(g, h), [1.5, -2.0], atol=1e-9)
+    np.testing.assert_allclose(np.diag(h), [-1 / 9, -1 / 4], atol=1e-9)
+    assert np.abs(cov).max() < 1e-15
+
+
+def test_block_jackknife_counts_a_swing_every_drone_saw_at_once():
+    # ten blocks of ten periods; in block k the whole (noise-free) bump sits shifted by d_k
+    # along the first axis, as a meandering plume swings past every drone at once. The peak
+    # is then about the mean of the d_k, whose standard error is std(d) / sqrt(10): the
+    # delete-a-block jackknife gives that (exactly, for an estimator linear in the d_k),
+    # the fit's own covariance a third of it.
+    rng = np.random.default_rng(7)
+    shifts = rng.normal(0.0, 0.5, 10)
+    axes = [np.linspace(-5.0, 5.0, 5), np.linspace(-4.0, 4.0, 5)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 2)
+    u = np.tile(grid, (100, 1))
+    periods = np.repeat(np.arange(100), len(grid))
+    shift = np.repeat(shifts, 10 * len(grid))
+    y = np.exp(-0.5 * (((u[:, 0] - shift) / 3.0) ** 2 + (u[:, 1] / 2.0) ** 2))
+    w = np.full(len(y), 1.0 / len(grid))
+    box = np.array([-50.0, -50.0]), np.array([50.0, 50.0])
+    jack = block_jackknife_sigma(u, y, w, periods, 10, 0.05, *box)
+    assert jack[0] == pytest.approx(shifts.std(ddof=1) / math.sqrt(10), rel=0.02)
+    assert jack[1] < 1e-9
+    _, g, h, cov = fit_mean_quadratic(u, y, w)
+    assert quadratic_peak(g, h)[0] == pytest.approx(shifts.mean(), abs=0.01)
+    assert peak_sigma(g, h, cov)[0] < 0.5 * jack[0]
+    assert np.all(np.isinf(block_jackknife_sigma(u, y, w, periods, 25, 0.05, *box)))
 
 
 def test_box_maximum_matches_a_brute_force_search():

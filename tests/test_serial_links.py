@@ -152,10 +152,10 @@ def test_a_link_baud_in_the_scenario_budgets_every_link_and_says_when_it_cannot_
         for s in sitls:
             s.close()
     problems = [x for x in lines if "link budget:" in x]
-    # two links (one URL each), one vehicle on each: 5 x (2 x 40 + 42 + 65) = 935 B/s at
+    # two links (one URL each), one vehicle on each: 5 x (2 x 40 + 63 + 65) = 1040 B/s at
     # the floors, against 1200 / 10 x 0.75 = 90
     assert len(problems) == 2, "".join(lines)
-    assert all("1 vehicle(s) at speedup 5 need 935 B/s" in x and "carries 90 B/s" in x
+    assert all("1 vehicle(s) at speedup 5 need 1040 B/s" in x and "carries 90 B/s" in x
                for x in problems)  # fmt: skip
 
 

@@ -15,7 +15,7 @@ import time
 import pytest
 from mavclient import ROOT, SitlProcess, UdpRelay, stop_process
 
-from gcs.mission import HEARTBEAT_PERIOD_SIM_S
+from gcs.link.link_loss import HEARTBEAT_PERIOD_SIM_S
 from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 

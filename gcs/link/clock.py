@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import math
 import statistics
 import time
 from collections.abc import Awaitable, Callable
@@ -147,6 +148,11 @@ class MissionClock:
             await asyncio.sleep(nap)
             late = max(0.0, time.monotonic() - wake)
 
+    async def idle(self, sim_seconds: float) -> None:
+        """Sleep at least ``sim_seconds`` of sim time, for a task whose timing decides
+        nothing (live outputs); free-running the same as :meth:`sleep`."""
+        await self.sleep(sim_seconds)
+
     async def wait_for(self, aw: Awaitable[T], timeout_wall_s: float) -> T:
         """``aw``'s result, or TimeoutError after ``timeout_wall_s`` of :meth:`wall` time."""
         return await asyncio.wait_for(aw, timeout_wall_s)
@@ -190,14 +196,19 @@ class LockstepClock(MissionClock):
     ``until_s`` of the last round completed, sleepers wake in deadline order (then in the
     order they went to sleep) when a round reaches their deadline, and ``wall()`` is sim
     time, so no decision depends on wall time. ``barrier_report`` (set by the authority)
-    adds the barrier's figures to :meth:`report`."""
+    adds the barrier's figures to :meth:`report`. ``open_waits`` counts the :meth:`wait_for`
+    calls under way (something waits on a message, not only on the clock) and
+    :meth:`next_wake_s` is the earliest deadline: the barrier may grant several steps at
+    once only while nothing waits on a message, and never past that deadline."""
 
     lockstep = True
 
     def __init__(self) -> None:
         super().__init__(1.0)
         self.barrier_report: Callable[[], dict[str, Any]] | None = None
-        self._sleepers: list[tuple[float, int, asyncio.Future]] = []
+        self.open_waits = 0
+        # (deadline, order, future, idle): idle ones (:meth:`idle`) set no deadline
+        self._sleepers: list[tuple[float, int, asyncio.Future, bool]] = []
         self._order = itertools.count()
 
     def observe(self, sysid: int, t_s: float) -> None:
@@ -227,13 +238,19 @@ class LockstepClock(MissionClock):
     def wake_due(self) -> None:
         """Wake every sleeper whose deadline has been reached."""
         while self._sleepers and self._sleepers[0][0] <= self._t + 1e-9:
-            _, _, fut = heapq.heappop(self._sleepers)
+            fut = heapq.heappop(self._sleepers)[2]
             if not fut.done():
                 fut.set_result(None)
 
-    def _timer(self, sim_seconds: float) -> asyncio.Future:
+    def next_wake_s(self) -> float:
+        """The earliest deadline of a sleeper or a timeout still waiting (sim s; inf: none);
+        an :meth:`idle` task's is none: it wakes at the first round's end past it."""
+        return min((t for t, _, fut, idle in self._sleepers if not idle and not fut.done()),
+                   default=math.inf)  # fmt: skip
+
+    def _timer(self, sim_seconds: float, idle: bool = False) -> asyncio.Future:
         fut = asyncio.get_running_loop().create_future()
-        heapq.heappush(self._sleepers, (self._t + sim_seconds, next(self._order), fut))
+        heapq.heappush(self._sleepers, (self._t + sim_seconds, next(self._order), fut, idle))
         return fut
 
     async def sleep(self, sim_seconds: float) -> float:
@@ -244,13 +261,21 @@ class LockstepClock(MissionClock):
             await self._timer(sim_seconds)
         return 0.0
 
+    async def idle(self, sim_seconds: float) -> None:
+        """Sleep until the end of the first round at or past ``sim_seconds`` from now: its
+        deadline never ends a round early (see :meth:`next_wake_s`); with single-step
+        rounds the same as :meth:`sleep`."""
+        await self._timer(sim_seconds, idle=True)
+
     async def wait_for(self, aw: Awaitable[T], timeout_wall_s: float) -> T:
         """``aw``'s result, or TimeoutError after ``timeout_wall_s`` sim seconds."""
         task = asyncio.ensure_future(aw)
         timer = self._timer(timeout_wall_s)
+        self.open_waits += 1
         try:
             await asyncio.wait((task, timer), return_when=asyncio.FIRST_COMPLETED)
         finally:
+            self.open_waits -= 1
             timer.cancel()
             if not task.done():
                 task.cancel()

@@ -1,7 +1,8 @@
 """The fleet: every transport on one event loop, vehicles told apart by system id.
 
 A vehicle appears when its first HEARTBEAT arrives on any transport (so a listening
-``udpin`` port can serve many vehicles), and the GCS heart-beats to each at 1 Hz of sim time.
+``udpin`` port can serve many vehicles), and the GCS heart-beats to each at GCS_HEARTBEAT_HZ
+(2 Hz) of sim time.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from gcs.link.clock import MissionClock
+from gcs.link.link_budget import GCS_HEARTBEAT_HZ
 from gcs.link.transport import Address, Transport, open_transport
 from gcs.link.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
 from protocol.mavlink import frame, gcs_heartbeat, new_codec
@@ -116,14 +118,21 @@ class Fleet:
             await asyncio.sleep(WAKE_PERIOD_WALL_S)
 
     async def _heartbeats(self) -> None:
-        """1 Hz of nominal sim time on the clock's ``wall()`` base (wall time free-running,
-        sim time in lockstep): the vehicles' GCS failsafes must not depend on how well the
-        mission's time is estimated from their clocks."""
+        """GCS_HEARTBEAT_HZ (2) of nominal sim time on the clock's ``wall()`` base (wall time
+        free-running, sim time in lockstep): the vehicles' GCS failsafes must not depend on
+        how well the mission's time is estimated from their clocks.
+
+        QGroundControl and MAVProxy heart-beat at 1 Hz. Over a radio losing 20 % of
+        datagrams (issue 11 item 4) that trips a vehicle's FS_GCS_TIMEOUT of 5 s now and then:
+        five heartbeats in a row lost (0.2^5 per window, far more in a burst or when a busy
+        machine delays the GCS by a heartbeat), and a flying vehicle lands. At 2 Hz it takes
+        ten in a row, for 21 bytes a vehicle and second more. DESIGN.md sets the vehicles'
+        heartbeat rate (1 Hz), not the GCS's."""
         while True:
             self.wake()
             for vehicle in self.vehicles.values():
                 vehicle.send_heartbeat()
-            await self.clock.pause(1.0 / self.clock.speedup)
+            await self.clock.pause(1.0 / (GCS_HEARTBEAT_HZ * self.clock.speedup))
 
     async def wait_for(self, count: int, timeout_wall_s: float) -> None:
         """Wait until ``count`` vehicles have heart-beaten (or the timeout passes)."""

@@ -50,7 +50,8 @@ CHECKSUM_BYTES = 2
 SIGNATURE_BYTES = 13
 BITS_PER_BYTE_8N1 = 10
 DEFAULT_HEADROOM = 0.25
-HEARTBEAT_HZ = 1.0  # each way: the vehicle's and the GCS's, per vehicle
+VEHICLE_HEARTBEAT_HZ = 1.0  # the vehicle's (DESIGN.md)
+GCS_HEARTBEAT_HZ = 2.0  # sim time; why not 1 Hz: see gcs.link.fleet.Fleet._heartbeats
 NEEDED_FLOOR_FRACTION = 0.2  # a needed stream keeps at least a fifth of its rate ...
 NEEDED_FLOOR_MIN_HZ = 0.5  # ... and at least this (or its own rate when lower)
 GUARD_FLOOR_HZ = 1.0  # targets per vehicle and sim second: the PSO moves them once a period
@@ -120,10 +121,11 @@ def link_load_bytes_per_s(
     signed: bool = False,
 ) -> float:
     """Bytes per wall second on a link carrying ``vehicles`` vehicles, each streaming
-    ``rates_hz`` and receiving ``guard_send_hz`` targets (vehicle seconds), with a heartbeat
-    each way per vehicle and vehicle second."""
+    ``rates_hz`` and receiving ``guard_send_hz`` targets (vehicle seconds), with the vehicle's
+    and the GCS's heartbeats per vehicle and vehicle second."""
     per_vehicle = sum(hz * frame_bytes(name, signed) for name, hz in rates_hz.items())
-    per_vehicle += 2 * HEARTBEAT_HZ * frame_bytes("HEARTBEAT", signed)
+    heartbeats_hz = VEHICLE_HEARTBEAT_HZ + GCS_HEARTBEAT_HZ
+    per_vehicle += heartbeats_hz * frame_bytes("HEARTBEAT", signed)
     per_vehicle += guard_send_hz * frame_bytes(TARGET_MESSAGE, signed)
     return vehicles * speedup * per_vehicle
 

@@ -10,6 +10,16 @@ nothing is runnable, and grants the next round. So no vehicle runs ahead, the fl
 fast as its slowest member (``--speedup max``) or at the pace asked for, and what the
 mission sees and sends depends on nothing but the messages, never on wall time.
 
+A round is one ``step_s`` while the mission waits on a message (an acknowledgement, a
+parameter; LockstepClock.open_waits) or has not chosen its vehicles yet; otherwise it is
+several steps at once, up to the mission's next deadline (LockstepClock.next_wake_s; at most
+MERGE_MAX_S): nothing the mission does can happen earlier, so the round is played back as
+if it had been those single steps: each vehicle reports how many messages it had sent at
+the end of every step (``marks``), and the ground station hands them over step by step,
+its sim time at each step's end. A merged round gives the same run as single steps, byte
+for byte, in a fraction of the barriers (``rounds`` in the report, against sim time /
+``step_s`` single steps).
+
 While the fleet arrives (before round 1) it waits for the vehicles it expects to say they
 are here and can be reached (``linked``), heart-beating to vehicles that wait to be talked
 to; a vehicle heard later joins at the next round. A member silent for DROP_AFTER_WALL_S
@@ -46,7 +56,8 @@ GATHER_TIMEOUT_WALL_S = 60.0  # the most round 1 waits for the expected vehicles
 WAKE_EVERY_WALL_S = 0.25  # while gathering: heartbeats to udpout vehicles this often
 DROP_AFTER_WALL_S = 5.0  # a member silent this long leaves the barrier (generous: a busy
 #                          machine may starve a process for a second or two)
-DRAIN_TIMEOUT_WALL_S = 0.5  # a message a vehicle said it sent and that did not come: lost
+DRAIN_TIMEOUT_WALL_S = 0.5  # no message came for this long while some are due: those are lost
+MERGE_MAX_S = 1.0  # the most sim seconds one round grants while nothing waits on a message
 MAX_SETTLE_PASSES = 10_000  # event-loop passes the mission may take after a round
 
 
@@ -71,7 +82,8 @@ class _Member:
 
 @dataclass
 class _Stats:
-    rounds: int = 0
+    rounds: int = 0  # grants (a merged round is several steps of step_s)
+    early_wakes: int = 0  # a merged round's message woke the mission before its end
     skew_max_s: float = 0.0  # the largest spread of the members' clocks at a barrier
     joins: int = 0
     drops: int = 0
@@ -167,6 +179,7 @@ class LockstepAuthority:
         return {
             "step_s": self.settings.step_s,
             "rounds": s.rounds,
+            "early_wakes": s.early_wakes,
             "skew_max_s": s.skew_max_s,
             "joins": s.joins,
             "drops": s.drops,
@@ -185,6 +198,11 @@ class LockstepAuthority:
         self._changed.set()
 
     def _on_ready(self, payload: dict[str, Any]) -> None:
+        marks = payload["marks"]
+        if not (isinstance(marks, list) and all(isinstance(m, int) for m in marks)):
+            log.warning("lockstep: answer of vehicle %s skipped: marks %r", payload["sysid"],
+                        marks)  # fmt: skip
+            return
         self._readies[int(payload["sysid"])] = payload
         self._changed.set()
 
@@ -247,21 +265,37 @@ class LockstepAuthority:
         self._seq += 1
         seq = self._seq
         from_s = self.clock.now()
-        until_s = round(from_s + self.settings.step_s, 9)
+        ends = self._step_ends(from_s)
         members = sorted(self.members)
         sent = {str(s): n for s in members if (n := self._sent_to(s)) is not None}
         if len(sent) < len(members):  # some addresses are not known yet (see _sent_to)
             self._sent_at_grant = {t: Counter(t.sent_to) for t in self.fleet.transports}
-        self._publisher.put(encode("grant", {"seq": seq, "from_s": from_s, "until_s": until_s,
-                                             "sent": sent, "members": members}))  # fmt: skip
+        self._publisher.put(encode("grant", {"seq": seq, "from_s": from_s, "until_s": ends[-1],
+                                             "step_s": self.settings.step_s, "sent": sent,
+                                             "members": members}))  # fmt: skip
         await self._wait_ready(seq, members)
         await self._drain()
-        self._deliver(until_s)
+        await self._deliver(ends)
         await self._settle()
         self.stats.rounds += 1
         self.stats.round_wall_s.append(time.monotonic() - start)
         self._admit()
-        await self._pace(until_s)
+        await self._pace(ends[-1])
+
+    def _step_ends(self, from_s: float) -> list[float]:
+        """The ends of the steps the next round grants (sim s, to 9 places): one step while
+        the mission waits on a message or has not chosen its vehicles; else steps up to the
+        first end at or past the next deadline (where LockstepClock.wake_due would wake it
+        after single steps), at most MERGE_MAX_S. (Single steps too on an event loop whose
+        ready queue cannot be read: an early wake could not be seen.)"""
+        step = self.settings.step_s
+        ends = [round(from_s + step, 9)]
+        if self.clock.open_waits or self.fleet.members is None or _ready_queue() is None:
+            return ends
+        limit = min(self.clock.next_wake_s(), from_s + MERGE_MAX_S) - 1e-9
+        while ends[-1] < limit:
+            ends.append(round(ends[-1] + step, 9))
+        return ends
 
     async def _wait_ready(self, seq: int, members: list[int]) -> None:
         """Until every member has answered ``seq``; drop those silent DROP_AFTER_WALL_S."""
@@ -283,20 +317,30 @@ class LockstepAuthority:
         if times:
             self.stats.skew_max_s = max(self.stats.skew_max_s, max(times) - min(times))
 
-    def _due(self, sysid: int) -> int:
-        """Messages of member ``sysid`` we should hold by now (its answer's count)."""
-        return self.members[sysid].base + int(self._readies[sysid]["sent"])
+    def _due(self, sysid: int, step: int | None = None) -> int:
+        """Messages of member ``sysid`` we should hold by now (its answer's count), or by the
+        end of the round's step ``step`` (0, 1, ...; its ``marks``; the last step: ``sent``)."""
+        ready = self._readies[sysid]
+        marks = ready["marks"]
+        sent = marks[step] if step is not None and step < len(marks) else ready["sent"]
+        return self.members[sysid].base + int(sent)
 
     async def _drain(self) -> None:
-        """Until every message each member said it sent is held (one missing after
-        DRAIN_TIMEOUT_WALL_S is written off as lost on the way)."""
+        """Until every message each member said it sent is held; those missing when none
+        has come for DRAIN_TIMEOUT_WALL_S are written off as lost on the way. (A starved
+        ground station reads its sockets late, not never: any message held since the last
+        look restarts the timeout.)"""
         deadline = time.monotonic() + DRAIN_TIMEOUT_WALL_S
+        held = self._received.total()
         while True:
             short = {s: self._due(s) - self._received[s] for s in self.members
                      if self._due(s) > self._received[s]}  # fmt: skip
             if not short:
                 return
-            if time.monotonic() > deadline:
+            if self._received.total() != held:
+                held = self._received.total()
+                deadline = time.monotonic() + DRAIN_TIMEOUT_WALL_S
+            elif time.monotonic() > deadline:
                 for sysid, missing in short.items():
                     self.members[sysid].base -= missing
                     self.stats.lost_messages += missing
@@ -305,31 +349,47 @@ class LockstepAuthority:
                 return
             await self._changes(deadline - time.monotonic())
 
-    def _deliver(self, until_s: float) -> None:
-        """The round is over: sim time becomes ``until_s``, the messages go to the fleet
-        (in sysid order; a member's only up to what it said it sent), then the clock's
-        sleepers due wake."""
-        self.clock.set_time(until_s)
-        for sysid in sorted(self._held):
-            queue = self._held[sysid]
-            n = len(queue)
-            if sysid in self.members:
-                n = min(n, self._due(sysid) - self._delivered[sysid])
-            for _ in range(n):
-                msg, addr, transport = queue.popleft()
-                self._delivered[sysid] += 1
-                try:
-                    self.fleet.deliver(msg, addr, transport)
-                except Exception:  # one bad message must not stop the clock
-                    log.exception("lockstep: vehicle %d: %s not handled", sysid, msg.get_type())
+    async def _deliver(self, ends: list[float]) -> None:
+        """The round is over: step by step, sim time becomes the step's end and the
+        messages sent in that step go to the fleet (in sysid order; a member's up to its
+        mark, everything else held with the last step), then the clock's sleepers due
+        wake. Nothing should wake before the last step (see _step_ends); if something does,
+        it runs at its step's end, and if it sends or sets a deadline within the round (which
+        single steps would have played out differently) that counts in ``early_wakes``."""
+        last = len(ends) - 1
+        for step, t_s in enumerate(ends):
+            self.clock.set_time(t_s)
+            for sysid in sorted(self._held):
+                queue = self._held[sysid]
+                n = len(queue)
+                if sysid in self.members:
+                    n = min(n, self._due(sysid, step) - self._delivered[sysid])
+                elif step < last:
+                    continue
+                for _ in range(n):
+                    msg, addr, transport = queue.popleft()
+                    self._delivered[sysid] += 1
+                    try:
+                        self.fleet.deliver(msg, addr, transport)
+                    except Exception:  # one bad message must not stop the clock
+                        log.exception("lockstep: vehicle %d: %s not handled", sysid,
+                                      msg.get_type())  # fmt: skip
+            if step < last and _ready_queue():  # let it run now; did the mission act?
+                sent = self._sent_total()
+                await self._settle()
+                if self._sent_total() != sent or self.clock.next_wake_s() < ends[-1] - 1e-9:
+                    self.stats.early_wakes += 1
         self.clock.wake_due()
+
+    def _sent_total(self) -> int:
+        """MAVLink messages the ground station has sent on all its links."""
+        return sum(t.sent_to.total() for t in self.fleet.transports)
 
     async def _settle(self) -> None:
         """Let the mission run until nothing on the event loop is runnable (only then is
-        everything it sends for this round sent). Reads asyncio's ready queue (CPython's
-        BaseEventLoop._ready); a loop without one gets a fixed number of passes."""
-        loop = asyncio.get_running_loop()
-        ready = getattr(loop, "_ready", None)
+        everything it sends for this round sent); a loop without a readable ready queue
+        (see :func:`_ready_queue`) gets a fixed number of passes."""
+        ready = _ready_queue()
         for _ in range(MAX_SETTLE_PASSES if ready is not None else 100):
             await asyncio.sleep(0)
             if ready is not None and not ready:
@@ -346,3 +406,9 @@ class LockstepAuthority:
         ahead = self._paced_from + until_s / pace - now
         if ahead > 0.0:
             await asyncio.sleep(ahead)
+
+
+def _ready_queue() -> Any:
+    """The running event loop's queue of callbacks ready to run (CPython's
+    BaseEventLoop._ready, a deque), or None on a loop without one."""
+    return getattr(asyncio.get_running_loop(), "_ready", None)

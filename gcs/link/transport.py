@@ -32,6 +32,8 @@ __all__ = ["Transport", "TransportError", "open_transport"]
 MAX_SERIAL_PENDING_BYTES = 65536  # written when the port takes it; past this frames are dropped
 UDP_RECEIVE_BUFFER_BYTES = 4 << 20  # see _widen_receive_buffer
 SERIAL_RETRY_S = 0.5  # after a failed read, the port is read again this much later
+DATAGRAMS_PER_WAKE = 64  # read at most this many waiting datagrams before the loop runs on
+MAX_DATAGRAM_BYTES = 65536
 
 Address = tuple[str, int]
 OnMessage = Callable[[Any, Address, "Transport"], None]
@@ -50,7 +52,7 @@ class Transport:
         self.kind = kind
         self.on_message = on_message
         self.signing_key = signing_key
-        self.decoders: dict[Address, Any] = {}
+        self.decoders: dict[Address, FrameDecoder] = {}
         self.default_peer: Address | None = None
         self.stats = DecodeStats()  # what the decoders dropped, by cause (gcs/link/decode_stats.py)
         self._udp: asyncio.DatagramTransport | None = None
@@ -70,8 +72,7 @@ class Transport:
             messages = decoder.parse(data)
         except Exception:  # pymavlink can raise on malformed input even when robust
             self.stats.decoder_failed()
-            decoder.codec.buf = bytearray()
-            decoder.codec.buf_index = 0
+            decoder.reset()
             return
         for msg in messages:
             if self.stats.accept(msg, addr):
@@ -101,11 +102,27 @@ class Transport:
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, transport: Transport) -> None:
+    """Feeds each datagram to the transport, then up to DATAGRAMS_PER_WAKE - 1 more that
+    already wait on ``sock`` (the endpoint's own non-blocking socket, read on the loop's
+    thread between two of asyncio's reads): asyncio reads one datagram per pass of its loop,
+    which under a flood (tests/test_fuzz.py) cost as much as decoding it."""
+
+    def __init__(self, transport: Transport, sock: socket.socket) -> None:
         self.t = transport
+        self.sock = sock
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.t.feed(data, addr)
+        for _ in range(DATAGRAMS_PER_WAKE - 1):
+            if self.t._udp is None or self.t._udp.is_closing():
+                return
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP unreachable reported on the socket: asyncio's read says so
+                return
+            self.t.feed(data, addr)
 
     def error_received(self, exc: Exception) -> None:  # ICMP unreachable: vehicle not up yet
         pass
@@ -126,16 +143,17 @@ async def open_transport(
         transport.baud = port
         return transport
     try:
-        if kind == "udpin":
+        if kind in ("udpin", "udpout"):
+            if kind == "udpin":
+                local = (host, port)
+            else:
+                near = host in (LOOPBACK, "localhost")
+                local = (LOOPBACK, 0) if near else _local_toward(host, port)
+                transport.default_peer = (host, port)
+            sock = _bound_udp_socket(*local)
             udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(transport), local_addr=(host, port)
+                lambda: _Datagrams(transport, sock), sock=sock
             )
-        elif kind == "udpout":
-            local = (LOOPBACK, 0) if host in (LOOPBACK, "localhost") else _local_toward(host, port)
-            udp, _ = await loop.create_datagram_endpoint(
-                lambda: _Datagrams(transport), local_addr=local
-            )
-            transport.default_peer = (host, port)
         else:
             reader, writer = await asyncio.open_connection(host, port)
             transport._writer = writer
@@ -146,6 +164,19 @@ async def open_transport(
     transport._udp = udp  # type: ignore[assignment]
     _widen_receive_buffer(udp.get_extra_info("socket"))
     return transport
+
+
+def _bound_udp_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to ``host``:``port``; raises OSError."""
+    family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind(address)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 def _widen_receive_buffer(sock: Any) -> None:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from gcs.link.clock import MissionClock
+from gcs.link.command_acks import ACK_TIMEOUT_WALL_S, AUTOPILOT_COMPONENT, CommandAcks
 from gcs.link.link_budget import BudgetPlan, TargetPacer
 from gcs.link.param_codec import encodes_bytewise, param_value_as_float
 from gcs.link.transport import Address, Transport
@@ -38,7 +39,6 @@ __all__ = [
 
 log = logging.getLogger("plumefleet.gcs")
 
-ACK_TIMEOUT_WALL_S = 1.0
 COMMAND_RETRIES = 3  # tries again at least this often ...
 COMMAND_TIMEOUT_SIM_S = 30.0  # ... and until this long has passed: a radio drop-out outlasts 3
 DUPLICATE_WINDOW = 128  # datagrams: a copy of one of a vehicle's last 128 is a duplicate
@@ -154,7 +154,7 @@ class VehicleLink:
         self._texts_seen = 0  # STATUSTEXTs received so far (numbers them)
         self.gas_name = gas_name
         self.gas_readings = 0  # NAMED_VALUE_FLOATs named gas_name received
-        self._acks: dict[int, asyncio.Future] = {}
+        self.acks = CommandAcks((encoder.srcSystem, encoder.srcComponent), clock.wall)
         self._params: dict[str, asyncio.Future] = {}
         self._origin_seen = asyncio.Event()
         self._version_seen = asyncio.Event()
@@ -223,9 +223,7 @@ class VehicleLink:
             self.offset_ned = ned_from_geodetic(self.mission_origin, *st.origin_geodetic)
             self._origin_seen.set()
         elif kind == "COMMAND_ACK":
-            fut = self._acks.get(msg.command)
-            if fut is not None and not fut.done():
-                fut.set_result(msg.result)
+            self.acks.receive(msg)  # which command it answers: gcs/link/command_acks.py
         elif kind == "PARAM_VALUE":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
             fut = self._params.get(name)
@@ -311,26 +309,28 @@ class VehicleLink:
         """COMMAND_LONG, sent again every ACK_TIMEOUT_WALL_S until acknowledged: at least
         ``retries`` times and until ``timeout_sim_s`` have passed, ``confirmation`` counting
         the copies (a vehicle runs a copy of a non-idempotent command once: see
-        sitl/command_repeats.py). Returns the MAV_RESULT; CommandFailed when no ACK came."""
+        sitl/command_repeats.py). Returns the MAV_RESULT of the ACK that answers it (see
+        gcs/link/command_acks.py: never a late ACK of an earlier chain); CommandFailed when
+        none came."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        loop = asyncio.get_running_loop()
         deadline = self.clock.now() + timeout_sim_s
         attempt = 0
         self.last_attempts = 0
-        while attempt <= retries or self.clock.now() < deadline:
-            fut = loop.create_future()
-            self._acks[command] = fut
-            self.send(mav.MAVLink_command_long_message(self.sysid, 1, command, min(attempt, 255),
-                                                       *p))  # fmt: skip
-            self.command_retries += attempt > 0
-            attempt += 1
-            self.last_attempts = attempt
-            try:
-                return await self.clock.wait_for(fut, ACK_TIMEOUT_WALL_S)
-            except TimeoutError:
-                continue
-            finally:
-                self._acks.pop(command, None)
+        fut = self.acks.begin(command)
+        try:
+            while attempt <= retries or self.clock.now() < deadline:
+                self.send(mav.MAVLink_command_long_message(
+                    self.sysid, AUTOPILOT_COMPONENT, command, min(attempt, 255), *p))  # fmt: skip
+                self.acks.sent(command)
+                self.command_retries += attempt > 0
+                attempt += 1
+                self.last_attempts = attempt
+                try:
+                    return await self.clock.wait_for(asyncio.shield(fut), ACK_TIMEOUT_WALL_S)
+                except TimeoutError:
+                    continue
+        finally:
+            self.acks.end(command, fut)
         raise CommandFailed(f"vehicle {self.sysid}: no COMMAND_ACK for command {command} "
                             f"in {attempt} tries")  # fmt: skip
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 __all__ = ["formation_offsets", "formation_radius", "formation_targets"]
 
@@ -77,6 +76,8 @@ def formation_targets(
     r = formation_radius(radius_m, separation_m, idx.size - 1, int(free.sum()))
     slots = np.clip(centre + formation_offsets(idx.size, r, free), lo, hi)
     cost = np.linalg.norm(positions[idx][:, None, :] - slots[None, :, :], axis=2)
+    from scipy.optimize import linear_sum_assignment  # 0.5 s CPU: only for this planner
+
     rows, cols = linear_sum_assignment(cost)
     targets[idx[rows]] = slots[cols]
     return targets, int(idx[rows[cols == 0][0]])

@@ -38,7 +38,6 @@ from collections.abc import Collection
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from protocol.scenario import ESTIMATE_UNKNOWNS
 from sitl.environment import GaussianPlume
@@ -386,6 +385,7 @@ def _fit_layout(layout: _Layout, pts, vals, n_of, noise_rel, noise_abs):
         raise ValueError("no start of the fit sees any of the samples")
     screened.sort(key=lambda item: item[0])
     lower, upper = layout.bounds()
+    from scipy.optimize import least_squares  # 0.5 s CPU: kept off the ground station's start
 
     def solve(x0: np.ndarray, w: np.ndarray):
         x0 = np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
