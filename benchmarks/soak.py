@@ -38,8 +38,8 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.launcher import SitlFleet  # noqa: E402
 from gcs.search.starts import start_positions  # noqa: E402
+from protocol.mavlink import frames_of, new_codec  # noqa: E402
 from protocol.mavlink import mavlink as mav  # noqa: E402
-from protocol.mavlink import new_codec  # noqa: E402
 from protocol.scenario import load_scenario  # noqa: E402
 
 MONITOR_SYSID = 250  # not SYSID_MYGCS: the monitor's heartbeats never feed a GCS failsafe
@@ -55,7 +55,8 @@ def mission_scenario(path: Path, rng: np.random.Generator) -> Path:
 
 class HeartbeatMonitor:
     """A second peer on each vehicle's port: sends a heartbeat a second, notes the arrival of
-    every HEARTBEAT frame (MAVLink 2 header: sysid byte 5, message id bytes 7-9)."""
+    every HEARTBEAT frame of every datagram (MAVLink 2 header: sysid byte 5, message id bytes
+    7-9)."""
 
     def __init__(self, ports: list[int]) -> None:
         self.ports = ports
@@ -91,8 +92,9 @@ class HeartbeatMonitor:
                         data = s.recv(65535)
                     except BlockingIOError:
                         break
-                    if len(data) > 10 and data[0] == 0xFD and data[7:10] == b"\0\0\0":
-                        self._heard(data[5], now)
+                    for f in frames_of(data):  # a vehicle packs a batch's frames into one
+                        if len(f) > 10 and f[0] == 0xFD and f[7:10] == b"\0\0\0":
+                            self._heard(f[5], now)
 
     def _heard(self, sysid: int, now: float) -> None:
         if sysid in self.last:

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from gcs.link.lockstep import LockstepSettings
 
 __all__ = [
+    "INTERRUPT_SIGNALS",
     "LaunchError",
     "SitlFleet",
     "free_tcp_port",
@@ -44,6 +45,7 @@ T = TypeVar("T")
 # vehicle, is a launch error
 START_WATCH_WALL_S = 5.0
 WATCH_PERIOD_WALL_S = 0.1
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C and a polite kill: both end a run
 
 
 class LaunchError(RuntimeError):
@@ -186,8 +188,9 @@ def started_vehicles(
     lockstep_bus: tuple[str, str] | None = None,
     signing_key_file: Path | None = None,
 ) -> Iterator[SitlFleet]:
-    """``drones`` vehicles started at once below their start positions; inside, SIGTERM
-    raises KeyboardInterrupt (as Ctrl-C); on the way out every vehicle is stopped.
+    """``drones`` vehicles started at once below their start positions; inside, SIGINT and
+    SIGTERM raise KeyboardInterrupt (until the flight's own handlers take over, see
+    gcs/runner.py); on the way out every vehicle is stopped.
     ``lockstep_bus``: (``--zenoh`` endpoint, fleet name): the vehicles step on the ground
     station's lockstep clock there (they wait for it to listen). ``signing_key_file``: the
     vehicles sign with this key (protocol/signing.py) and refuse what is not."""
@@ -197,13 +200,17 @@ def started_vehicles(
     if lockstep_bus is not None:
         clock_args = ("--lockstep", "--zenoh", lockstep_bus[0], "--fleet", lockstep_bus[1])
     fleet = SitlFleet(scenario_arg, out_dir, speedup, seed, clock_args, signing_key_file)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # SIGINT too: a handler of our own keeps asyncio.run from installing its own, which only
+    # cancels the main task, and a cancellation can be lost (Python 3.11's asyncio.wait_for
+    # returns a result that arrives with it) before the flight's own handlers are in place
+    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in INTERRUPT_SIGNALS}
     try:
         fleet.start(start_positions(scenario, drones, seed))
         yield fleet
     finally:
         fleet.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run_mission(

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.checkpoint import Checkpoint
+from gcs.launcher import INTERRUPT_SIGNALS
 from gcs.link.clock import LockstepClock, MissionClock
 from gcs.link.fleet import Fleet
 from gcs.link.lockstep import LockstepAuthority, LockstepSettings
@@ -26,8 +27,6 @@ from protocol.scenario import Scenario
 __all__ = ["fly"]
 
 log = logging.getLogger("plumefleet.gcs")
-
-_INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
 
 
 async def fly(
@@ -88,7 +87,7 @@ def _interrupts_abort(mission: Mission) -> Iterator[None]:
         name = signal.Signals(signum).name
         loop.call_soon_threadsafe(mission.abort, f"interrupted ({name})")
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in _INTERRUPTS}
+    previous = {sig: signal.signal(sig, on_signal) for sig in INTERRUPT_SIGNALS}
     try:
         yield
     finally:

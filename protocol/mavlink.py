@@ -18,6 +18,7 @@ from protocol.signing import enable_signing
 __all__ = [
     "LOOPBACK",
     "frame",
+    "frames_of",
     "gcs_heartbeat",
     "load_signing_key",
     "mavlink",
@@ -89,3 +90,19 @@ def parse_endpoint(url: str, kinds: tuple[str, ...]) -> tuple[str, str, int]:
     elif not 0 < number < 65536:
         raise ValueError(f"bad MAVLink URL {url!r}: port out of range")
     return kind, host, number
+
+
+def frames_of(datagram: bytes) -> list[bytes]:
+    """The MAVLink 2 frames one datagram holds, split by their headers alone (length byte,
+    signed flag), as our vehicle packs a batch's frames into one datagram (sitl.link). Bytes
+    that are not a whole MAVLink 2 frame (garbage, a cut frame) come last, as one piece."""
+    out, i = [], 0
+    while i + 12 <= len(datagram) and datagram[i] == 0xFD:
+        n = 12 + datagram[i + 1] + (13 if datagram[i + 2] & 1 else 0)
+        if i + n > len(datagram):
+            break
+        out.append(datagram[i : i + n])
+        i += n
+    if i < len(datagram):
+        out.append(datagram[i:])
+    return out

@@ -21,6 +21,7 @@ from pymavlink import mavutil
 
 from gcs.child_process import die_with_parent as die_with_parent_process
 from gcs.launcher import free_udp_ports
+from protocol.mavlink import frames_of  # noqa: F401  (re-exported for the tests)
 from protocol.mavlink import mavlink as mav
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -331,19 +332,3 @@ class UdpRelay:
     def close(self) -> None:
         self._stop.set()
         self.sock.close()
-
-
-def frames_of(datagram: bytes) -> list[bytes]:
-    """The MAVLink 2 frames one datagram holds, split by their headers alone (length byte,
-    signed flag), as the vehicle packs a batch's frames into one datagram (sitl.link). Bytes
-    that are not a whole MAVLink 2 frame (garbage, a cut frame) come last, as one piece."""
-    out, i = [], 0
-    while i + 12 <= len(datagram) and datagram[i] == 0xFD:
-        n = 12 + datagram[i + 1] + (13 if datagram[i + 2] & 1 else 0)
-        if i + n > len(datagram):
-            break
-        out.append(datagram[i : i + n])
-        i += n
-    if i < len(datagram):
-        out.append(datagram[i:])
-    return out
