@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.planners.pso import ParticleSwarm, inertia, morse_repulsion
+from gcs.planners.pso import LEADER_SEARCH_FLOOR_M, ParticleSwarm, inertia, morse_repulsion
 from gcs.search.separation import SeparationGuard
 from gcs.search.source_fit import fit_source
 from protocol.scenario import PsoSection
@@ -115,6 +115,34 @@ def test_guard_caps_the_approach_and_pushes_back_inside_the_separation():
     assert safe[0][1] < 0.0  # pushed away from its neighbour to the east
     assert safe[0][2] == pytest.approx(-25.0)  # the climb it wanted is kept
     assert np.all(safe[:, 0] == 1.0)  # inside the search plane
+
+
+def test_guard_makes_room_for_the_leader_at_the_best_point():
+    guard = SeparationGuard(2.0, LO, HI)
+    # the leader (0) is 4 m from the best point it is sent to; drone 1 (no reading of its
+    # own, drawn only by the global best) is already there and wants it too; drone 2 is
+    # 1.5 m below it and wants to climb 0.5 m toward it; drone 3 holds 8 m away
+    best = np.array([1.0, 0.0, -20.0])
+    pos = np.array([[1, -4, -20], [1, 0.2, -20], [1, 0, -21.5], [1, 8, -20]], float)
+    targets = np.array([best, best, [1, 0, -21.0], [1, 8, -20]], float)
+    without, _ = guard.apply(targets, pos)  # no leader named: both stay on the point
+    assert np.linalg.norm(without[1] - best) < 0.3 and np.linalg.norm(without[2] - best) < 2.0
+    safe, changed = guard.apply(targets, pos, leader=0)
+    room = np.linalg.norm(safe - best, axis=1)
+    assert room[1] >= 2.0 - 1e-9 and safe[1][1] > 0.0  # out of the way, on its own side
+    assert room[2] >= 2.0 - 1e-9 and safe[2][2] < -21.5  # it backs off downward instead
+    np.testing.assert_allclose(safe[3], [1, 8, -20])  # far enough: untouched
+    assert changed[1] and changed[2] and not changed[3]
+
+
+def test_leader_search_radius_never_shrinks_below_the_placement_floor():
+    settings = PsoSection(leader_search_m=1.0)
+    swarm = ParticleSwarm(settings, LO, HI, 3, seed=2)
+    pos = np.array([[1, 0, -20], [1, 4, -20], [1, -4, -20]], float)
+    swarm.step(pos, np.array([1.0, 0.5, 0.5]), np.ones(3, bool))
+    for _ in range(60):  # never an improvement: the radius halves every 3 failures
+        swarm.step(pos, np.array([0.9, 0.5, 0.5]), np.ones(3, bool))
+    assert swarm.search_radius == LEADER_SEARCH_FLOOR_M
 
 
 def test_guard_off_leaves_targets_alone():

@@ -26,12 +26,30 @@ BOX = ((-50.0, -50.0, -60.0), (50.0, 50.0, -1.0))
 
 
 def direct_guard(guard, targets, positions, leader=None):
-    """The guard's rule spelt out drone by drone in plain Python floats: for drone i and each
-    neighbour j (index order, ``passes`` times), the step's component toward j (free axes
-    only) is cut back to ``k_pd / approach_time_s * (gap - own separation)``."""
+    """The guard's rule spelt out drone by drone in plain Python floats: with a leader, the
+    others' targets within ``separation_m`` of its target are first moved out to that
+    distance; then for drone i and each neighbour j (index order, ``passes`` times), the
+    step's component toward j (free axes only) is cut back to
+    ``k_pd / approach_time_s * (gap - own separation)``."""
     lo, hi = guard.min_ned, guard.max_ned
     free = [1.0 if h - lo_ > 1e-6 else 0.0 for lo_, h in zip(lo, hi, strict=True)]
-    out, changed = [list(map(float, t)) for t in targets], [False] * len(targets)
+    targets = [list(map(float, t)) for t in targets]
+    changed = [False] * len(targets)
+    if leader is not None:  # first the others' targets go out to separation_m from the leader's
+        goal = targets[leader]
+        for i, (p, t) in enumerate(zip(positions, targets, strict=True)):
+            away = [(a - g) * f for a, g, f in zip(t, goal, free, strict=True)]
+            if i == leader or math.hypot(*away) >= guard.separation_m:
+                continue
+            if math.hypot(*away) < 1e-9:
+                away = [(a - g) * f for a, g, f in zip(p, goal, free, strict=True)]
+            if math.hypot(*away) < 1e-9:
+                away = [0.0, (1.0 if i > leader else -1.0) * free[1], 0.0]
+            scale = guard.separation_m / math.hypot(*away)
+            roomed = [g + a * scale for g, a in zip(goal, away, strict=True)]
+            targets[i] = [min(max(x, lo_), h) for x, lo_, h in zip(roomed, lo, hi, strict=True)]
+            changed[i] = True
+    out = [list(t) for t in targets]
     gain = guard.k_pd / guard.approach_time_s
     for i, (p, t) in enumerate(zip(positions, targets, strict=True)):
         gaps = {j: math.dist(p, q) for j, q in enumerate(positions) if j != i}

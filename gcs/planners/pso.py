@@ -19,7 +19,14 @@ import numpy as np
 from gcs.planners.base import BestReadings, Observation, Planner
 from protocol.scenario import PsoSection
 
-__all__ = ["ParticleSwarm", "PsoPlanner", "inertia", "morse_repulsion"]
+__all__ = ["LEADER_SEARCH_FLOOR_M", "ParticleSwarm", "PsoPlanner", "inertia", "morse_repulsion"]
+
+# The leader's search radius never shrinks below this (m): about how far a drone flown by the
+# PD loop, one period per target, among neighbours the guard holds off, lands from where it
+# was sent. A radius far below it searches only the drone's own placement error, always on
+# the side the drone came from: the best stops improving a metre or more from the maximum
+# of a broad plume (the paper's sigma_y 30 m) and the stall rule ends the search there.
+LEADER_SEARCH_FLOOR_M = 0.25
 
 
 def inertia(settings: PsoSection, iteration: int) -> float:
@@ -158,7 +165,7 @@ class ParticleSwarm:
             self.search_radius = min(2.0 * self.search_radius, 4.0 * self.settings.leader_search_m)
             self._successes = 0
         elif self._failures >= 3:
-            self.search_radius = max(0.5 * self.search_radius, 0.02)
+            self.search_radius = max(0.5 * self.search_radius, LEADER_SEARCH_FLOOR_M)
             self._failures = 0
 
     def neighbourhood_best(self, positions: np.ndarray, active: np.ndarray) -> np.ndarray:

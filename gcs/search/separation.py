@@ -60,7 +60,9 @@ class SeparationGuard:
         leader : index of the drone holding the global best, or None. It keeps only half
             the separation itself (the others still keep the whole of it from the leader),
             so it can search the last metre around the best point while its neighbours,
-            drawn toward that same point, make room.
+            drawn toward that same point, make room: first, every other target closer than
+            ``separation_m`` to the leader's target is moved out to that distance (see
+            :meth:`_room_for_leader`).
 
         Returns
         -------
@@ -79,7 +81,12 @@ class SeparationGuard:
             return out, changed
         positions = np.asarray(positions, dtype=float)
         lo, hi = np.asarray(self.min_ned, float), np.asarray(self.max_ned, float)
-        units, caps, near = self._constraints(positions, leader, hi - lo > 1e-6)
+        free_axes = hi - lo > 1e-6
+        if leader is not None:
+            roomed = self._room_for_leader(out, positions, leader, free_axes)
+            changed = ~np.all(np.isclose(roomed, out), axis=1)
+            out = np.clip(roomed, lo, hi)
+        units, caps, near = self._constraints(positions, leader, free_axes)
         guarded = near.any(axis=1)
         step = out - positions
         columns = np.flatnonzero(near.any(axis=0))
@@ -95,9 +102,40 @@ class SeparationGuard:
             if not moved:  # a pass that moved nothing: every later pass would repeat it
                 break
         safe = np.clip(positions + step, lo, hi)
-        changed = guarded & ~np.all(np.isclose(safe, out), axis=1)
-        out[changed] = safe[changed]
-        return out, changed
+        moved_here = guarded & ~np.all(np.isclose(safe, out), axis=1)
+        out[moved_here] = safe[moved_here]
+        return out, changed | moved_here
+
+    def _room_for_leader(
+        self, targets: np.ndarray, positions: np.ndarray, leader: int, free_axes: np.ndarray
+    ) -> np.ndarray:
+        """The others' targets moved out of the ball of radius ``separation_m`` around the
+        leader's target, radially (in the box's free axes). Drawn by (3.7) toward the best
+        point the leader searches, a drone that reached it would otherwise hold the leader
+        off: the pair caps stop the two in a stand-off short of the point, the leader's
+        search fails there and the swarm stalls a metre or more from the maximum (a drone
+        with no reading of its own, pulled only by the global best, sits right on it).
+        A target on the leader's own goes out on the side its drone is, else east or west
+        by index."""
+        free = free_axes.astype(float)
+        goal = targets[leader]
+        away = (targets - goal) * free
+        dist = np.linalg.norm(away, axis=1)
+        inside = dist < self.separation_m
+        inside[leader] = False
+        if not inside.any():
+            return targets
+        flat = inside & (dist < 1e-9)
+        away[flat] = (positions[flat] - goal) * free
+        dist[flat] = np.linalg.norm(away[flat], axis=1)
+        still = flat & (dist < 1e-9)
+        away[still] = np.array([0.0, 1.0, 0.0]) * free
+        away[still, 1] *= np.where(np.flatnonzero(still) > leader, 1.0, -1.0)
+        dist[still] = np.linalg.norm(away[still], axis=1)
+        usable = inside & (dist > 1e-9)  # no free axis to move along: left to the caps
+        out = targets.copy()
+        out[usable] = goal + away[usable] * (self.separation_m / dist[usable])[:, None]
+        return out
 
     def _constraints(
         self, positions: np.ndarray, leader: int | None, free_axes: np.ndarray
