@@ -22,6 +22,7 @@ from collections.abc import Awaitable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from protocol.inherited_socket import handing_down
 from protocol.parent_death import child_env
 from protocol.scenario import Scenario
 
@@ -52,18 +53,27 @@ class LaunchError(RuntimeError):
     """A vehicle process could not be started."""
 
 
-def free_udp_ports(count: int) -> list[int]:
-    """Ports the kernel says are free on 127.0.0.1 (held open together so they differ)."""
+def bound_udp_sockets(count: int) -> list[socket.socket]:
+    """``count`` UDP sockets bound to free ports on 127.0.0.1 (the caller closes them)."""
     socks = []
     try:
         for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
+            socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+            socks[-1].bind(("127.0.0.1", 0))
+    except OSError:
         for s in socks:
             s.close()
+        raise
+    return socks
+
+
+def free_udp_ports(count: int) -> list[int]:
+    """Ports the kernel says are free on 127.0.0.1 (held open together so they differ)."""
+    socks = bound_udp_sockets(count)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
 
 
 def free_tcp_port() -> int:
@@ -99,11 +109,12 @@ class SitlFleet:
         """Start one vehicle below each start position; returns the GCS's URLs. Nothing
         waits for a vehicle to come up: each Popen returns once its child has exec'd
         (vfork, no preexec_fn), so they all start together."""
-        self.ports = free_udp_ports(len(starts))
+        socks = bound_udp_sockets(len(starts))  # each handed to its vehicle: no port race
+        self.ports = [s.getsockname()[1] for s in socks]
         logs = self.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         env = child_env()  # each child dies with this process (protocol/parent_death.py)
-        for i, (start, port) in enumerate(zip(starts, self.ports, strict=True)):
+        for i, (start, port, sock) in enumerate(zip(starts, self.ports, socks, strict=True)):
             sysid = i + 1
             cmd = [
                 sys.executable, "-m", "sitl", "--sysid", str(sysid),
@@ -115,8 +126,11 @@ class SitlFleet:
                 *(("--signing-key", str(self.signing_key_file)) if self.signing_key_file else ()),
             ]  # fmt: skip
             log_file = (logs / f"sitl-{sysid}.log").open("w")
-            self.procs.append(subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL, env=env))  # fmt: skip
+            with sock:
+                self.procs.append(subprocess.Popen(
+                    cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                    env={**env, **handing_down(sock)},
+                    pass_fds=(sock.fileno(),)))  # fmt: skip
             log_file.close()
         return self.urls()
 

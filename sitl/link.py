@@ -2,7 +2,8 @@
 
 URLs (pymavlink's syntax, as ArduCopter SITL and MAVProxy users type them):
 
-- ``udpin:HOST:PORT``: bind there; reply to every peer heard in the last 30 s.
+- ``udpin:HOST:PORT``: bind there (or adopt the socket a launcher bound there for us,
+  protocol/inherited_socket.py); reply to every peer heard in the last 30 s.
 - ``udpout:HOST:PORT``: bind 127.0.0.1 (or any address for a remote HOST) on a free port;
   send to HOST:PORT.
 - ``tcpin:HOST:PORT``: a TCP server, as ArduCopter SITL's port 5760: accepts any number of
@@ -35,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from protocol.inherited_socket import adopt_inherited_udp
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
 
 __all__ = ["Link", "LinkError", "SerialLink", "TcpServerLink", "UdpLink", "open_link"]
@@ -109,12 +111,13 @@ class UdpLink:
             raise LinkError(str(exc)) from None
         self.system_id = system_id
         self.signing_key = signing_key
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        inherited = adopt_inherited_udp(host, port) if self.kind == "udpin" else None
+        self.sock = inherited or socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         try:
-            if self.kind == "udpin":
+            if self.kind == "udpin" and inherited is None:
                 self.sock.bind((host, port))
-            else:
+            elif self.kind == "udpout":
                 self.sock.bind((LOOPBACK if host == LOOPBACK else "", 0))
         except OSError as exc:
             self.sock.close()

@@ -20,7 +20,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from gcs.child_process import die_with_parent as die_with_parent_process
-from gcs.launcher import free_udp_ports
+from gcs.launcher import bound_udp_sockets, free_udp_ports
+from protocol.inherited_socket import handing_down
 from protocol.mavlink import frames_of  # noqa: F401  (re-exported for the tests)
 from protocol.mavlink import mavlink as mav
 
@@ -73,7 +74,10 @@ class SitlProcess:
         """``die_with_parent``: the child gets SIGTERM if the test process dies without
         cleaning up (e.g. a native library aborts it); create it from the main thread then.
         ``cwd``: the tree whose ``sitl`` runs (a benchmark's baseline checkout)."""
-        self.port = port or free_udp_port()
+        # a port of our choosing is bound here and handed down, so that no other test takes
+        # it first (not to another tree's sitl, which may not adopt it)
+        sock = None if port or cwd != ROOT else bound_udp_sockets(1)[0]
+        self.port = port or sock.getsockname()[1]
         self.params = tmp / f"params-{sysid}.json"
         self.log = tmp / f"sitl-{sysid}.log"
         self.sysid = sysid
@@ -92,10 +96,14 @@ class SitlProcess:
             *extra,
         ]
         self._log_file = self.log.open("w")
+        handed = () if sock is None else (sock.fileno(),)
         self.proc = subprocess.Popen(
             cmd, cwd=cwd, stdout=self._log_file, stderr=subprocess.STDOUT,
             preexec_fn=die_with_parent_process if die_with_parent else None,
+            pass_fds=handed, env={**os.environ, **(handing_down(sock) if sock else {})},
         )  # fmt: skip
+        if sock is not None:
+            sock.close()
 
     def close(self) -> int | None:
         stop_process(self.proc)

@@ -41,10 +41,11 @@ LATE_DARK_WALL_S = 9.0  # 45 sim s: longer than a command's deadline (30 sim s) 
 # at least 60 iterations (12 wall s) of search, so that the swarm refines its best well
 # within 0.5 m whatever the losses cost it
 LOSSY_SCENARIO = SIX + "[convergence]\nmin_iterations = 60\n"
-# room to converge after a round of drop-outs that takes much of the search, and at least 110
+# room to converge after a round of drop-outs that takes much of the search, and at least 140
 # iterations: the late vehicle 6 (configured, armed, taken off through a lossy link) joins
+# (its take-back can meet its own drop-out of the round: then it needs 50-60 sim s)
 DROP_OUT_SCENARIO = SIX.replace("max_iterations = 120", "max_iterations = 250") + (
-    "[convergence]\nmin_iterations = 110\n")  # fmt: skip
+    "[convergence]\nmin_iterations = 140\n")  # fmt: skip
 COUNTERS = re.compile(r"counters (\{.*\})")
 
 
@@ -268,12 +269,6 @@ class DropOuts:
         self._thread.join(timeout=DARK_WALL_S + 5.0)
 
 
-@pytest.mark.xfail(
-    reason="known regression (issue 11 note, stop 15): since this stop the swarm often does not "
-    "gather within 250 iterations after the drop-outs (spread 2.7-4.7 m, source found); "
-    "reported as XFAIL/XPASS until mended",
-    strict=False,
-)
 def test_radio_drop_outs_on_lossy_links_vehicles_are_taken_back_and_all_land(tmp_path):
     scenario = tmp_path / "six.toml"
     scenario.write_text(DROP_OUT_SCENARIO)
