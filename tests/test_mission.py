@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mavclient import ROOT, SitlProcess, free_udp_port, pids_with_args, run_plumefleet, stop_process
 
@@ -220,3 +221,23 @@ def test_extra_drones_start_at_seeded_points_inside_the_volume():
     assert starts[6:] != start_positions(scenario, 9, seed=5)[6:]
     for p in starts[6:]:
         assert scenario.search.contains(p) and p[2] <= -3.0
+
+
+def _closest_columns(starts) -> float:
+    cols = np.array(starts)[:, :2]
+    gaps = np.linalg.norm(cols[:, None] - cols[None], axis=2)
+    np.fill_diagonal(gaps, np.inf)
+    return float(gaps.min())
+
+
+def test_extra_drones_take_off_from_ground_spots_well_apart():
+    # the paper's vertical plane: every column on one 200 m line (north fixed); 96 drones fit
+    # 2.08 m apart at best, and uniform draws (one row from each of 96 seeds) came 0.17 m apart
+    scenario = load_scenario("paper")
+    rng = np.random.default_rng(7)
+    uniform = [tuple(p) for p in scenario.fleet.start_ned]
+    lo, hi = np.array(scenario.search.min_ned), np.array(scenario.search.max_ned)
+    uniform += [tuple(rng.uniform(lo, hi)) for _ in range(90)]
+    assert _closest_columns(uniform) < 0.5
+    for seed in range(3):
+        assert _closest_columns(start_positions(scenario, 96, seed)) >= 1.4

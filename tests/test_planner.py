@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from gcs.link.landing import landing_spots
 from gcs.planners.pso import LEADER_SEARCH_FLOOR_M, ParticleSwarm, inertia, morse_repulsion
 from gcs.search.separation import SeparationGuard
 from gcs.search.source_fit import fit_source
@@ -178,3 +179,27 @@ def test_fit_can_also_recover_the_sigmas():
         pytest.approx(25.0, rel=1e-3),
         pytest.approx(15.0, rel=1e-3),
     )
+
+
+def _pair_gaps(points: np.ndarray) -> list[float]:
+    return [float(np.linalg.norm(points[i] - points[j]))
+            for i in range(len(points)) for j in range(i + 1, len(points))]  # fmt: skip
+
+
+@pytest.mark.parametrize("own", [[], [0], [2, 4], [0, 1, 2, 3, 4, 5]])
+def test_landing_spots_are_apart_and_clear_of_drones_landing_on_their_own(own):
+    # the thesis' vertical plane: six drones stacked within 2 m sideways (n fixed, e, d vary)
+    pos = np.array([[1, 0.0, -12], [1, 1.0, -16], [1, -0.5, -20], [1, 0.5, -24],
+                    [1, 1.5, -28], [1, -1.0, -32]], float)  # fmt: skip
+    lands_itself = np.zeros(6, bool)
+    lands_itself[own] = True
+    spots = landing_spots(pos, 4.0, lands_itself)
+    np.testing.assert_array_equal(spots[:, 2], pos[:, 2])  # each at its own altitude
+    np.testing.assert_array_equal(spots[own], pos[own])  # those landing keep their column
+    columns = spots[:, :2]
+    others = [b for b in range(6) if b not in own]
+    assert len(others) < 2 or min(_pair_gaps(columns[others])) >= 4.0 - 1e-9
+    for a in own:  # nobody else is sent within a spacing of a column someone lands in
+        assert all(np.linalg.norm(columns[b] - columns[a]) >= 4.0 - 1e-9 for b in others)
+    if not own:  # the plain case: each the nearest free spot of a 3 x 3 grid round the centre
+        assert max(np.linalg.norm(columns - pos[:, :2].mean(axis=0), axis=1)) <= 4.0 * 2**0.5

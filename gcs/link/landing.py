@@ -16,9 +16,37 @@ from gcs.link.takeoff import START_TIMEOUT_SIM_S
 from gcs.link.vehicle_link import CommandFailed, VehicleLink
 from protocol.modes import CopterMode
 
-__all__ = ["Landing"]
+__all__ = ["Landing", "landing_spots"]
 
 LANDING_TIMEOUT_SIM_S = 300.0
+
+
+def landing_spots(positions: np.ndarray, spacing: float, lands_itself: np.ndarray) -> np.ndarray:
+    """Distinct ground columns for N drones at ``positions`` ((N, 3) NED, m), each at its
+    own altitude: on a grid of ``spacing`` around their centre, each drone taking the
+    nearest free spot. In a vertical search plane the drones stand above one another:
+    landing straight down would bring them together. A drone that ``lands_itself`` ((N,)
+    bool: it is in LAND or RTL, deaf to targets) keeps its own column, and no other drone
+    gets a spot closer to it than ``spacing``."""
+    own = np.flatnonzero(lands_itself)
+    k = math.ceil(math.sqrt(len(positions) + 4 * len(own)))  # each own column bars <= 4 spots
+    centre = positions.mean(axis=0)
+    grid = [centre[:2] + spacing * np.array([i - (k - 1) / 2, j - (k - 1) / 2])
+            for i in range(k) for j in range(k)]  # fmt: skip
+    grid = [g for g in grid
+            if all(np.linalg.norm(g - positions[a, :2]) >= spacing for a in own)]  # fmt: skip
+    spots = positions.astype(float).copy()
+    placed = set(own.tolist())
+    used: set[int] = set()
+    pairs = sorted((float(np.linalg.norm(positions[a, :2] - g)), a, b)
+                   for a in range(len(positions)) if a not in placed
+                   for b, g in enumerate(grid))  # fmt: skip
+    for _, a, b in pairs:
+        if a not in placed and b not in used:
+            spots[a, :2] = grid[b]
+            placed.add(a)
+            used.add(b)
+    return spots
 
 
 class Landing:
@@ -26,26 +54,14 @@ class Landing:
     :class:`gcs.mission.Mission`)."""
 
     def _landing_spots(self) -> dict[int, np.ndarray]:
-        """Distinct ground columns for the drones, on a grid of 2 x separation around the
-        swarm's centre, each drone taking the nearest free spot at its own altitude. In a
-        vertical search plane the drones stand above one another: landing straight down
-        would bring them together."""
+        """:func:`landing_spots` for the swarm's drones (one already landing, its GCS failsafe
+        having run in a radio drop-out, comes down where it is)."""
         active = self._active()
         pos = self.fleet.positions([p.vehicle.sysid for p in active])
         spacing = 2.0 * max(self.scenario.mission.separation_m, 1.0)
-        k = math.ceil(math.sqrt(len(active)))
-        centre = pos.mean(axis=0)
-        grid = [centre[:2] + spacing * np.array([i - (k - 1) / 2, j - (k - 1) / 2])
-                for i in range(k) for j in range(k)]  # fmt: skip
-        pairs = sorted((np.linalg.norm(pos[a, :2] - g), a, b)
-                       for a in range(len(active)) for b, g in enumerate(grid))  # fmt: skip
-        spots: dict[int, np.ndarray] = {}
-        used: set[int] = set()
-        for _, a, b in pairs:
-            if a not in spots and b not in used:
-                spots[a] = np.array([grid[b][0], grid[b][1], pos[a, 2]])
-                used.add(b)
-        return {active[a].vehicle.sysid: spot for a, spot in spots.items()}
+        own = np.array([not flies_guided(p.vehicle) for p in active], dtype=bool)
+        spots = landing_spots(pos, spacing, own)
+        return {p.vehicle.sysid: spot for p, spot in zip(active, spots, strict=True)}
 
     async def _spread_out_for_landing(self) -> None:
         spots = self._landing_spots()
