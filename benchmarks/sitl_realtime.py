@@ -20,6 +20,9 @@ for it (measured beside ours that day), and ``share_vs_arducopter`` our 10 Hz sh
 that tree's ``python -m sitl`` is measured alternately with ours in the same run (each of the
 ``--runs`` speedup runs and each share, one after the other), and ``vs_baseline`` gives our
 figure over its for each: on a machine whose load swings, only such same-run ratios compare.
+``--sim-rate-hz R``: our vehicle is also measured with its ``SIM_RATE_HZ`` parameter at R
+(physics steps per sim second; 1000 by default) in the same alternation, as ``at_sim_rate``
+with its ratios to ours at the default in ``vs_default_rate``.
 ``load_average`` is the machine's 1-minute load at the start and the end. Prints one JSON
 object.
 """
@@ -52,9 +55,10 @@ ARDUCOPTER_SHARE = 0.093  # issue 10: 0.092-0.094 of a core, idle, 10 Hz positio
 TEN_HZ = ("ATTITUDE", "LOCAL_POSITION_NED")
 
 
-def bare_realtime_factor(sim_seconds: float = 20.0) -> float:
-    """Sim seconds per CPU second of plant + controller holding a hover, no MAVLink."""
-    sim = Simulation(initial_state=(0.0, 0.0, -10.0) + (0.0,) * 9)
+def bare_realtime_factor(sim_seconds: float = 20.0, rate_hz: float = 1000.0) -> float:
+    """Sim seconds per CPU second of plant + controller holding a hover, no MAVLink, with
+    physics at ``rate_hz``."""
+    sim = Simulation(physics_rate_hz=rate_hz, initial_state=(0.0, 0.0, -10.0) + (0.0,) * 9)
     hold = Setpoint.hold((0.0, 0.0, -10.0), 0.0)
     steps = round(sim_seconds * sim.physics_rate_hz)
     t0 = time.process_time()
@@ -80,10 +84,17 @@ def take_off(gcs: Gcs, altitude_m: float, tries: int = 3) -> None:
                 raise
 
 
-def max_speedup(tmp: Path, sysid: int, tree: Path) -> tuple[float, float]:
+def _sitl(tmp: Path, sysid: int, speedup: float, tree: Path, rate_hz: int | None):
+    """A vehicle of ``tree`` and its client; ``rate_hz``: its SIM_RATE_HZ (None: default)."""
+    if rate_hz is not None:
+        (tmp / f"params-{sysid}.json").write_text(json.dumps({"SIM_RATE_HZ": rate_hz}))
+    return sitl_and_gcs(tmp, sysid=sysid, speedup=speedup, cwd=tree)
+
+
+def max_speedup(tmp: Path, sysid: int, tree: Path, rate_hz: int | None) -> tuple[float, float]:
     """Sim seconds per wall second, and per CPU second of the sitl process (what it would
     reach on a core of its own: on a busy machine the wall figure is the scheduler's)."""
-    with sitl_and_gcs(tmp, sysid=sysid, speedup=10_000.0, cwd=tree) as (sitl, gcs):
+    with _sitl(tmp, sysid, 10_000.0, tree, rate_hz) as (sitl, gcs):
         gcs.connect()
         take_off(gcs, 10.0)
         first = gcs.recv("SYSTEM_TIME", 10)
@@ -102,9 +113,11 @@ def share(pid: int, gcs: Gcs) -> float:
     return (cpu_seconds(pid) - c0) / (time.monotonic() - t0)
 
 
-def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool, tree: Path) -> dict[str, float]:
+def realtime_cpu_shares(
+    tmp: Path, sysid: int, only_ten_hz: bool, tree: Path, rate_hz: int | None
+) -> dict[str, float]:
     """CPU share idle on the ground, then hovering at 5 m, at speedup 1."""
-    with sitl_and_gcs(tmp, sysid=sysid, speedup=1.0, cwd=tree) as (sitl, gcs):
+    with _sitl(tmp, sysid, 1.0, tree, rate_hz) as (sitl, gcs):
         gcs.connect()
         if only_ten_hz:
             for name, msg_id in MSG_IDS.items():
@@ -119,18 +132,35 @@ def realtime_cpu_shares(tmp: Path, sysid: int, only_ten_hz: bool, tree: Path) ->
     return {"idle": round(idle, 4), "hover": round(hover, 4)}
 
 
-def measure(trees: dict[str, Path], runs: int) -> dict[str, dict]:
-    """Every figure for each tree, the trees taking turns (see the module docstring)."""
-    got: dict[str, dict] = {name: {"runs": []} for name in trees}
+def measure(variants: dict[str, tuple[Path, int | None]], runs: int) -> dict[str, dict]:
+    """Every figure for each (tree, SIM_RATE_HZ) variant, taking turns (module docstring)."""
+    got: dict[str, dict] = {name: {"runs": []} for name in variants}
     sysids = iter(range(1, 255))  # a fresh parameter file for every vehicle
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(runs):
-            for name, tree in trees.items():
-                got[name]["runs"].append(max_speedup(Path(tmp), next(sysids), tree))
+            for name, (tree, rate) in variants.items():
+                got[name]["runs"].append(max_speedup(Path(tmp), next(sysids), tree, rate))
         for key, only_ten_hz in (("10hz", True), ("default", False)):
-            for name, tree in trees.items():
-                got[name][key] = realtime_cpu_shares(Path(tmp), next(sysids), only_ten_hz, tree)
+            for name, (tree, rate) in variants.items():
+                got[name][key] = realtime_cpu_shares(Path(tmp), next(sysids), only_ten_hz,
+                                                     tree, rate)  # fmt: skip
     return got
+
+
+def ratios(ours: dict, other: dict) -> dict[str, float]:
+    """``ours`` over ``other`` for each figure of :func:`figures`."""
+    return {
+        "sim_s_per_cpu_s": round(ours["sim_s_per_cpu_s"] / other["sim_s_per_cpu_s"], 2),
+        "max_sustained_speedup": round(
+            ours["max_sustained_speedup"] / other["max_sustained_speedup"], 2
+        ),
+        **{
+            f"share_{streams}_{k}": round(ours[key][k] / other[key][k], 2)
+            for streams, key in (("10hz", "realtime_cpu_share_10hz"),
+                                 ("default", "realtime_cpu_share_default_streams"))
+            for k in ("idle", "hover")
+        },
+    }  # fmt: skip
 
 
 def figures(got: dict, bare: float) -> dict:
@@ -151,15 +181,18 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--baseline", type=Path, help="another checkout, measured alternately")
     parser.add_argument("--runs", type=int, default=SPEEDUP_RUNS, help="max-speedup runs")
+    parser.add_argument("--sim-rate-hz", type=int, help="also ours at this SIM_RATE_HZ")
     args = parser.parse_args(argv)
-    trees = {"ours": ROOT}
+    variants: dict[str, tuple[Path, int | None]] = {"ours": (ROOT, None)}
     if args.baseline is not None:
         if not (args.baseline / "sitl" / "vehicle.py").is_file():
             parser.error(f"--baseline {args.baseline}: no sitl/vehicle.py there")
-        trees["baseline"] = args.baseline.resolve()
+        variants["baseline"] = (args.baseline.resolve(), None)
+    if args.sim_rate_hz is not None:
+        variants["at_sim_rate"] = (ROOT, args.sim_rate_hz)
     load0 = os.getloadavg()[0]
     bare = bare_realtime_factor()
-    got = measure(trees, args.runs)
+    got = measure(variants, args.runs)
     ours = figures(got["ours"], bare)
     ten_hz = ours["realtime_cpu_share_10hz"]
     out = {
@@ -174,19 +207,12 @@ def main(argv: list[str] | None = None) -> None:
     }
     if "baseline" in got:
         base = figures(got["baseline"], bare)
-        out["baseline"] = {"tree": str(trees["baseline"]), **base}
-        out["vs_baseline"] = {
-            "sim_s_per_cpu_s": round(ours["sim_s_per_cpu_s"] / base["sim_s_per_cpu_s"], 2),
-            "max_sustained_speedup": round(
-                ours["max_sustained_speedup"] / base["max_sustained_speedup"], 2
-            ),
-            **{
-                f"share_{streams}_{k}": round(ours[key][k] / base[key][k], 2)
-                for streams, key in (("10hz", "realtime_cpu_share_10hz"),
-                                     ("default", "realtime_cpu_share_default_streams"))
-                for k in ("idle", "hover")
-            },
-        }  # fmt: skip
+        out["baseline"] = {"tree": str(variants["baseline"][0]), **base}
+        out["vs_baseline"] = ratios(ours, base)
+    if "at_sim_rate" in got:
+        rated = figures(got["at_sim_rate"], bare_realtime_factor(rate_hz=args.sim_rate_hz))
+        out["at_sim_rate"] = {"sim_rate_hz": args.sim_rate_hz, **rated}
+        out["vs_default_rate"] = ratios(rated, ours)
     print(json.dumps(out))
 
 

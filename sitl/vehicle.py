@@ -1,7 +1,7 @@
 """One SITL vehicle process: the clock, the link, the autopilot and the gas sensor.
 
 Both loops are built on one core, :meth:`Vehicle.advance_to`: step physics in whole steps up
-to a sim time, in batches of SERVICE_STEPS, and after each batch update the mission protocol
+to a sim time, in batches of SERVICE_S, and after each batch update the mission protocol
 and send the telemetry due (reading the link too when free-running, only when a poll says a
 datagram waits). Everything sent in a batch (replies and telemetry) leaves at its end in one
 write: on UDP one datagram holding several frames (sitl.link), so no frame waits longer than
@@ -34,6 +34,7 @@ from protocol.frames import geodetic_from_ned
 from protocol.mavlink import frame, new_codec
 from protocol.mavlink import mavlink as mav
 from protocol.scenario import Scenario
+from protocol.statustext import statustext_chunks
 from sitl.autopilot import Autopilot, ParamStore
 from sitl.command_repeats import CommandRepeats
 from sitl.commands import handle_message
@@ -54,7 +55,8 @@ log = logging.getLogger("plumefleet.sitl")
 
 MAX_LAG_S = 0.25  # wall seconds behind before sim time is allowed to slip
 LAG_REPORT_INTERVAL_S = 10.0
-SERVICE_STEPS = 10  # physics steps per batch: telemetry and the link are served between
+SERVICE_S = 0.01  # sim s per batch of physics steps (10 at SIM_RATE_HZ 1000): telemetry and
+#                   the link are served between batches
 MAX_NAP_S = 0.05  # free-running: the longest select between two looks at the clock (wall s)
 HELLO_EVERY_S = 0.2  # lockstep: "here" again this often (wall s) until the first grant
 DRAIN_TIMEOUT_S = 0.5  # lockstep: a message the ground station sent that has not come
@@ -100,6 +102,7 @@ class Vehicle:
             spawn_ned = (0.0, 0.0, spawn_ned[2])
         self.codec = new_codec(system_id, 1, signing_key)
         self.counters: Counter[str] = Counter()
+        self._text_id = 0  # the id of the last long STATUSTEXT's chunks
         self.params = ParamStore(
             params_path,
             {
@@ -113,7 +116,9 @@ class Vehicle:
         self.seed = seed
         self._gust_settings: tuple[float, float] | None = None
         self._plume_hz: float | None = None
-        sim = Simulation(initial_state=(*spawn_ned, *(0.0,) * 9))
+        sim = Simulation(physics_rate_hz=self.params["SIM_RATE_HZ"],
+                         initial_state=(*spawn_ned, *(0.0,) * 9))  # fmt: skip
+        self.service_steps = max(1, round(SERVICE_S / sim.dt))
         self.autopilot = Autopilot(sim, self.params, self.announce, profile.position_ready_s)
         self.sensor = GasSensor(self.plume, seed=seed, response_s=scenario.sensor.response_s,
                                 threshold=scenario.sensor.threshold)  # fmt: skip
@@ -141,9 +146,12 @@ class Vehicle:
         self.link.send(frame(msg, self.codec))
 
     def announce(self, severity: int, text: str) -> None:
-        """A STATUSTEXT to every peer and a log line."""
+        """A STATUSTEXT to every peer (a text over 50 bytes in chunks, protocol/statustext.py)
+        and a log line."""
         log.info("sysid %d t=%.2f: %s", self.system_id, self.autopilot.time_s, text)
-        self.send(mav.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        self._text_id = self._text_id % 65535 + 1
+        for chunk, text_id, seq in statustext_chunks(text, self._text_id):
+            self.send(mav.MAVLink_statustext_message(severity, chunk, text_id, seq))
 
     def on_params_changed(self) -> None:
         """Apply parameter values: gains, sensor noise, gusts, stream rates."""
@@ -226,17 +234,17 @@ class Vehicle:
 
     def advance_to(self, t_s: float, read_link: bool) -> None:
         """Step physics in whole steps up to sim time ``t_s`` (s since boot), in batches
-        that end on multiples of SERVICE_STEPS steps; after each batch read the link (if
+        that end on multiples of SERVICE_S; after each batch read the link (if
         ``read_link`` and a datagram waits), update the mission protocol, send the telemetry
         due and flush the link (what the batch sent leaves together)."""
         ap = self.autopilot
         link = self.link
         target = math.floor(t_s / ap.sim.dt + 1e-6)
         while self.steps < target:
-            n = min(target - self.steps, SERVICE_STEPS - self.steps % SERVICE_STEPS)
+            n = min(target - self.steps, self.service_steps - self.steps % self.service_steps)
             ap.advance(n)
             self.steps += n
-            if self.steps % SERVICE_STEPS == 0:
+            if self.steps % self.service_steps == 0:
                 if read_link and link.readable():
                     self.receive()
                 self.missions.update()
@@ -285,8 +293,8 @@ class Vehicle:
             if self.link.readable():
                 self.receive()
             self.link.flush()  # the replies to what just came
-            batch_s = SERVICE_STEPS * dt
-            next_batch = (self.steps // SERVICE_STEPS + 1) * batch_s
+            batch_s = self.service_steps * dt
+            next_batch = (self.steps // self.service_steps + 1) * batch_s
             due = self.telemetry.next_due_s  # nothing to send before it: nap to its batch
             if math.isfinite(due):  # (a datagram still ends the nap; MAX_NAP_S bounds it)
                 next_batch = max(next_batch, math.ceil(due / batch_s - 1e-9) * batch_s)

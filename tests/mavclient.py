@@ -24,6 +24,7 @@ from gcs.launcher import bound_udp_sockets, free_udp_ports
 from protocol.inherited_socket import handing_down
 from protocol.mavlink import frames_of  # noqa: F401  (re-exported for the tests)
 from protocol.mavlink import mavlink as mav
+from protocol.statustext import StatusTextAssembler
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,7 +123,8 @@ class Gcs:
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.target = 1
-        self.statustexts: list[str] = []
+        self.statustexts: list[str] = []  # whole texts, chunks joined
+        self._texts = StatusTextAssembler()
         self.silent = False  # True: stop sending heartbeats (to trip the GCS failsafe)
 
     def heartbeat(self) -> None:
@@ -140,8 +142,8 @@ class Gcs:
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is None:
                 continue
-            if msg.get_type() == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+            if msg.get_type() == "STATUSTEXT":  # long ones in chunks: whole texts kept
+                self.statustexts.extend(self._texts.add(msg.text, msg.id, msg.chunk_seq))
             if msg.get_type() in kinds and (condition is None or condition(msg)):
                 return msg
         return None
@@ -208,10 +210,12 @@ class Gcs:
 
     def statustext(self, needle: str, timeout: float = 5.0):
         """Wait for a STATUSTEXT containing ``needle`` (also one already received)."""
-        if any(needle in t for t in self.statustexts):
-            return next(t for t in self.statustexts if needle in t)
-        msg = self.recv("STATUSTEXT", timeout, lambda m: needle in m.text)
-        return msg.text if msg else None
+        end = time.monotonic() + timeout
+        while True:
+            if any(needle in t for t in self.statustexts):
+                return next(t for t in self.statustexts if needle in t)
+            if time.monotonic() >= end or self.recv("STATUSTEXT", end - time.monotonic()) is None:
+                return None
 
     def position(self, timeout: float = 5.0):
         return self.recv("LOCAL_POSITION_NED", timeout)

@@ -30,6 +30,7 @@ ARDUCOPTER_TYPES = {
     "LAND_SPEED": INT16, "RTL_ALT": INT32, "FS_GCS_ENABLE": INT8, "FS_GCS_TIMEOUT": REAL32,
     "FENCE_ENABLE": INT8, "FENCE_ACTION": INT8, "FENCE_RADIUS": REAL32, "FENCE_ALT_MAX": REAL32,
     "BATT_CAPACITY": INT32, "BATT_CRT_MAH": REAL32,
+    "SIM_RATE_HZ": INT16,  # ArduCopter SITL's own (libraries/SITL/SITL.h loop_rate_hz)
 }  # fmt: skip
 S = mav  # short for the SYS_STATUS bit names below
 ALWAYS_HEALTHY = (

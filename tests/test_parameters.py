@@ -40,3 +40,7 @@ def test_checks_refuse_with_a_reason():
         store.set("PSC_KP", float("nan"))
     with pytest.raises(ParamError, match="unknown"):
         store.set("NOPE", 1.0)
+    # the physics rate: a whole multiple of the controller's 500 Hz
+    assert store.set("SIM_RATE_HZ", 1500) == 1500.0
+    with pytest.raises(ParamError, match="not a whole multiple of 500"):
+        store.set("SIM_RATE_HZ", 1200)

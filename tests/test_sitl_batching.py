@@ -20,10 +20,10 @@ from mavclient import Gcs, SitlProcess, frames_of
 from protocol.mavlink import mavlink as mav
 from protocol.mavlink import new_codec
 from sitl.link import MAX_DATAGRAM_BYTES
-from sitl.vehicle import SERVICE_STEPS
+from sitl.vehicle import SERVICE_S
 
 SPEEDUP = 5.0
-BATCH_MS = SERVICE_STEPS  # one physics step is 1 ms
+BATCH_MS = SERVICE_S * 1000.0
 RATES_HZ = {"ATTITUDE": 40.0, "GLOBAL_POSITION_INT": 3.0, "SYS_STATUS": 7.0}
 WINDOW_S = (8.0, 14.0)  # sim s of the vehicle's clock compared
 

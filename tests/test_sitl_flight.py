@@ -1,5 +1,6 @@
 """The SITL vehicle over real MAVLink 2 on loopback: what a GCS sees and can do."""
 
+import json
 import math
 import time
 
@@ -152,6 +153,28 @@ def test_parameters_are_checked_and_survive_a_restart(tmp_path):
     finally:
         gcs.close()
         sitl.close()
+
+
+def test_physics_rate_is_sim_rate_hz_read_at_boot(tmp_path):
+    # ArduPilot SITL's SIM_RATE_HZ: physics at the controller's own 500 Hz (the controller
+    # holds its output between its updates, so the flight is the same to 1e-9 rad, at
+    # about 1.5x less CPU); a rate the controller's cannot divide is refused with a reason
+    (tmp_path / "params-1.json").write_text(json.dumps({"SIM_RATE_HZ": 500}))
+    with sitl_and_gcs(tmp_path, speedup=5.0) as (_sitl, gcs):
+        gcs.connect()
+        assert gcs.param("SIM_RATE_HZ").param_value == 500
+        assert gcs.set_param("SIM_RATE_HZ", 700).param_value == 500
+        assert gcs.statustext("not a whole multiple of 500") is not None
+        assert gcs.takeoff(10.0) is not None
+        gcs.goto(3.0, -2.0, -12.0, 0.0)
+
+        def arrived(m) -> bool:
+            return math.dist((m.x, m.y, m.z), (3, -2, -12)) < 0.05 and math.hypot(m.vx, m.vy) < 0.05
+
+        assert gcs.recv("LOCAL_POSITION_NED", 40, arrived) is not None
+        # time stamps still move in whole physics steps of 2 ms
+        stamps = [gcs.recv("ATTITUDE", 5).time_boot_ms for _ in range(10)]
+        assert all(t % 2 == 0 for t in stamps) and stamps == sorted(stamps)
 
 
 def test_set_message_interval_rate_is_measured_true(tmp_path):

@@ -17,6 +17,7 @@ from gcs.link.link_loss import FAIL_AFTER_MIN_WALL_S
 from gcs.link.members import MissionFailed, Particle, flies_guided, mode_name
 from gcs.link.takeoff import START_TIMEOUT_SIM_S
 from gcs.link.vehicle_link import CommandFailed, VehicleLink, streams_for
+from protocol.mavlink import mavlink as mav
 from protocol.modes import CopterMode
 
 __all__ = ["TakeBack"]
@@ -107,7 +108,9 @@ class TakeBack:
         """The search is over: wait up to FAIL_AFTER_MIN_WALL_S for vehicles lost within
         that time (a busy machine starves some out) to be heard again, then stop every
         take-back and bring every lost vehicle heard flying in GUIDED (also one stopped
-        mid-take-off) back for the final action (one in LAND or RTL ends its flight itself)."""
+        mid-take-off) back for the final action (one in LAND or RTL ends its flight itself).
+        One armed in GUIDED but on the ground (its take-back stopped after the re-arm, before
+        the take-off) is not flying: it stays out, and disarms on its own as ArduCopter does."""
         recent_s = FAIL_AFTER_MIN_WALL_S * self.clock.speedup
         end = self.clock.wall() + FAIL_AFTER_MIN_WALL_S
         while self.clock.wall() < end and any(
@@ -120,7 +123,8 @@ class TakeBack:
         window = self._loss_window_wall_s()
         for p in self.particles:
             v = p.vehicle
-            flying = v.state.armed and v.state.mode == CopterMode.GUIDED
+            grounded = v.state.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+            flying = flies_guided(v) and not grounded
             if not p.active and p.lost_at_s and v.alive(window) and flying:
                 p.active = True
                 p.rejoined_at_s.append(round(self.clock.now(), 2))

@@ -26,6 +26,7 @@ from gcs.link.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import frame, gcs_heartbeat
 from protocol.mavlink import mavlink as mav
+from protocol.statustext import StatusTextAssembler
 
 __all__ = [
     "DEFAULT_GAS_NAME",
@@ -152,6 +153,7 @@ class VehicleLink:
         self.readings: deque[GasSample] = deque(maxlen=512)  # every reading, NaN included
         self.statustexts: deque[tuple[int, str]] = deque(maxlen=50)  # (number, text)
         self._texts_seen = 0  # STATUSTEXTs received so far (numbers them)
+        self._texts = StatusTextAssembler()
         self.gas_name = gas_name
         self.gas_readings = 0  # NAMED_VALUE_FLOATs named gas_name received
         self.acks = CommandAcks((encoder.srcSystem, encoder.srcComponent), clock.wall)
@@ -236,10 +238,10 @@ class VehicleLink:
         elif kind == "AUTOPILOT_VERSION":
             st.capabilities = msg.capabilities
             self._version_seen.set()
-        elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-            self._texts_seen += 1
-            self.statustexts.append((self._texts_seen, text.rstrip("\x00")))
+        elif kind == "STATUSTEXT":  # long ones come in chunks (protocol/statustext.py)
+            for text in self._texts.add(msg.text, msg.id, msg.chunk_seq):
+                self._texts_seen += 1
+                self.statustexts.append((self._texts_seen, text))
 
     def _duplicate(self, raw: bytes) -> bool:
         """``raw`` equals one of the last DUPLICATE_WINDOW datagrams received (the vehicle's

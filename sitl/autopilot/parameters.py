@@ -31,13 +31,15 @@ class ParamError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """One parameter: default, allowed range, MAVLink wire type (MAV_PARAM_TYPE_*), meaning."""
+    """One parameter: default, allowed range, MAVLink wire type (MAV_PARAM_TYPE_*), meaning,
+    and for some a step its values must be whole multiples of."""
 
     default: float
     low: float
     high: float
     wire_type: int = REAL32
     doc: str = ""
+    multiple_of: float = 0.0  # > 0: the value must be a whole multiple of this
 
     @property
     def integer(self) -> bool:
@@ -58,6 +60,7 @@ _G = ControllerGains()
 #   FS_GCS_TIMEOUT               AP_Float  ArduCopter/Parameters.h, ParametersG2 (fs_gcs_timeout)
 #   FENCE_ENABLE, FENCE_ACTION   AP_Int8   libraries/AC_Fence/AC_Fence.h (_enabled, _action)
 #   FENCE_RADIUS, FENCE_ALT_MAX  AP_Float  libraries/AC_Fence/AC_Fence.h (_circle_radius, _alt_max)
+#   SIM_RATE_HZ                  AP_Int16  libraries/SITL/SITL.h (loop_rate_hz)
 #   BATT_CAPACITY                AP_Int32  libraries/AP_BattMonitor/AP_BattMonitor_Params.h
 #   BATT_CRT_MAH                 AP_Float  (same file: _pack_capacity, _critical_capacity)
 PARAMETERS: dict[str, ParamSpec] = {
@@ -95,6 +98,15 @@ PARAMETERS: dict[str, ParamSpec] = {
     "FENCE_ALT_MAX": ParamSpec(120.0, 10.0, 1000.0, REAL32, "fence ceiling above home, m"),
     "BATT_CAPACITY": ParamSpec(5000, 100, 100000, INT32, "battery capacity, mAh"),
     "BATT_CRT_MAH": ParamSpec(500, 0, 100000, REAL32, "remaining mAh that triggers LAND"),
+    "SIM_RATE_HZ": ParamSpec(
+        1000,
+        _G.rate_hz,
+        8 * _G.rate_hz,
+        INT16,
+        multiple_of=_G.rate_hz,
+        doc="physics (RK4) steps per sim second, as ArduPilot SITL's SIM_RATE_HZ: a whole "
+        "multiple of the controller's rate; read at boot, a change applies at the next start",
+    ),
     "SIM_PLUME_HZ": ParamSpec(5.0, 0.1, 50.0, doc="gas sensor report rate, Hz"),
     "SIM_NOISE_REL": ParamSpec(0.0, 0.0, 1.0, doc="gas sensor relative noise, one sigma"),
     "SIM_NOISE_ABS": ParamSpec(0.0, 0.0, 1.0, doc="gas sensor absolute noise, one sigma"),
@@ -166,6 +178,8 @@ class ParamStore:
             number = float(_ardupilot_int_cast(number))
         if not spec.low <= number <= spec.high:
             raise ParamError(f"{name}: {number:g} is outside [{spec.low:g}, {spec.high:g}]")
+        if spec.multiple_of > 0.0 and number % spec.multiple_of != 0.0:
+            raise ParamError(f"{name}: {number:g} is not a whole multiple of {spec.multiple_of:g}")
         return number
 
     def set(self, name: str, value: object) -> float:
