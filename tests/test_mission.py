@@ -241,3 +241,13 @@ def test_extra_drones_take_off_from_ground_spots_well_apart():
     assert _closest_columns(uniform) < 0.5
     for seed in range(3):
         assert _closest_columns(start_positions(scenario, 96, seed)) >= 1.4
+
+
+def test_a_scenario_without_start_rows_gets_drawn_starts(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text("[pso]\nmax_iterations = 4\n")
+    scenario = load_scenario(str(path))
+    assert scenario.fleet.start_ned == ()
+    starts = start_positions(scenario, 4, 0)
+    assert len(starts) == 4 and all(scenario.search.contains(p) for p in starts)
+    assert _closest_columns(starts) >= 2.0

@@ -30,7 +30,8 @@ def start_positions(scenario: Scenario, count: int, seed: int) -> list[tuple[flo
     while len(starts) < count:
         draws = max(32, CANDIDATES_PER_PLACED * len(starts))
         candidates = rng.uniform(lo, hi, (draws, 3))
-        columns = np.array(starts, float)[:, :2]
-        gaps = np.linalg.norm(candidates[:, None, :2] - columns[None, :, :], axis=2).min(axis=1)
-        starts.append(tuple(float(x) for x in candidates[int(np.argmax(gaps))]))
+        columns = np.array(starts, float).reshape(-1, 3)[:, :2]
+        gaps = np.linalg.norm(candidates[:, None, :2] - columns[None, :, :], axis=2)
+        best = int(np.argmax(gaps.min(axis=1))) if len(starts) else 0
+        starts.append(tuple(float(x) for x in candidates[best]))
     return starts  # type: ignore[return-value]
