@@ -138,8 +138,9 @@ class Radio:
             if msg.get_type() != "BAD_DATA":
                 self._offer(bytes(msg.get_msgbuf()), 1, getattr(msg, "target_system", 0))
 
-    def _deliver(self, frame: bytes, direction: int, target: int) -> None:
-        second = self.second()
+    def _deliver(self, frame: bytes, direction: int, target: int, second: int) -> None:
+        """Put ``frame`` on the air; counted in ``second``, the one its tokens were counted in
+        (a thread stalled between the two would otherwise move a burst into the next)."""
         self.carried[second] = self.carried.get(second, 0) + len(frame)
         if direction == 0:
             try:
@@ -170,7 +171,7 @@ class Radio:
                 frame, target = queue.popleft()
                 tokens -= len(frame)
                 self.queued[direction] -= len(frame)
-                self._deliver(frame, direction, target)
+                self._deliver(frame, direction, target, int(now - self._t0))
                 turn = 1 - turn
 
     def close(self) -> None:

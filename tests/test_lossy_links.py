@@ -11,6 +11,7 @@
 """
 
 import ast
+import csv
 import json
 import math
 import re
@@ -19,6 +20,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 from lossy_proxy import ProxyProcess
 from mavclient import ROOT, SitlProcess, sitl_and_gcs, stop_process
@@ -27,6 +29,7 @@ from test_vehicle_loss import SIX, Lines
 from gcs.search.starts import start_positions
 from protocol.mavlink import mavlink as mav
 from protocol.scenario import load_scenario
+from sitl.environment import GaussianPlume
 
 SPEEDUP = 5.0
 # The vehicles' GCS failsafe after 10 sim s without a GCS heartbeat (ArduCopter's default is
@@ -230,6 +233,14 @@ def test_six_drones_on_lossy_links_converge_and_land(tmp_path):
     # the GCS ignored the proxy's copies of frames towards it, and nothing else (a few may
     # have come before their vehicle's first heartbeat, or been in flight at the end)
     assert 0.9 * figures["duplicated_down"] <= duplicates <= figures["duplicated_down"], figures
+    # every reading is where it was taken: the field at its recorded place is its value (the
+    # readings carry only their time; placed on the reported track, not moved on from the
+    # last report: that was 84 % above 1e-6 relative, up to 3 %)
+    rows = list(csv.DictReader((out / "samples.csv").open()))
+    places = np.array([[float(r[k]) for k in ("n", "e", "d")] for r in rows])
+    field = GaussianPlume().concentration_grid(places)
+    mismatch = np.abs(np.array([float(r["concentration"]) for r in rows]) - field) / field
+    assert np.median(mismatch) < 1e-5 and np.quantile(mismatch, 0.99) < 1e-3, mismatch.max()
     print(f"lossy links: error {summary['error_m']:.3f} m, {summary['iterations']} iterations, "
           f"{retries} command retries, {duplicates} duplicates ignored by the GCS, {stale} "
           f"late setpoints ignored by the vehicles, proxy {figures}, wall "

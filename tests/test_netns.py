@@ -84,6 +84,10 @@ for i in $(seq {drones}); do
   urls="$urls --vehicle udpout:{fleet_ip}:$port"
 done
 readlink /proc/$$/ns/net > "$out/gcs.netns"
+for i in $(seq 100); do  # nsenter enters the namespace a moment after it starts
+  [ "$(readlink /proc/$(cat "$out/sitl-1.pid")/ns/net)" != "$(cat "$out/gcs.netns")" ] && break
+  sleep 0.05
+done
 readlink /proc/$(cat "$out/sitl-1.pid")/ns/net > "$out/fleet.netns"
 "$py" -m gcs $urls --scenario "$scenario" {bus} --rerun off \
     --out "$out" > "$out/gcs.out" 2> "$out/gcs.err" &

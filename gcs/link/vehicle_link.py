@@ -22,6 +22,7 @@ from gcs.link.clock import MissionClock
 from gcs.link.command_acks import ACK_TIMEOUT_WALL_S, AUTOPILOT_COMPONENT, CommandAcks
 from gcs.link.link_budget import BudgetPlan, TargetPacer
 from gcs.link.param_codec import encodes_bytewise, param_value_as_float
+from gcs.link.reading_placement import Placed, ReadingPlacer
 from gcs.link.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import frame, gcs_heartbeat
@@ -161,6 +162,7 @@ class VehicleLink:
         self._origin_seen = asyncio.Event()
         self._version_seen = asyncio.Event()
         self.sensor_model = None  # a plume: sample it at reported positions (--sensor model)
+        self.placer = ReadingPlacer(reboot_gap_s=REBOOT_GAP_S)  # where each reading was taken
         self._model_next_t = 0.0
         self.sensor_rate_hz = 5.0
         self.command_retries = 0  # COMMAND_LONGs sent again for want of an ACK
@@ -193,18 +195,19 @@ class VehicleLink:
             st.heartbeat_wall = self.clock.wall()
         elif kind == "LOCAL_POSITION_NED":
             t = msg.time_boot_ms / 1000.0
+            local, velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+            for placed in self.placer.position(t, local, velocity):  # late ones fill the track
+                self._add_sample(placed)
             if st.position_t - REBOOT_GAP_S < t < st.position_t:
                 return  # overtaken on the way by a newer one
-            st.position_local = (msg.x, msg.y, msg.z)
-            st.velocity_ned = (msg.vx, msg.vy, msg.vz)
-            st.position_t = msg.time_boot_ms / 1000.0
+            st.position_local, st.velocity_ned, st.position_t = local, velocity, t
             if st.position_t + 1.0 / self.sensor_rate_hz < self._model_next_t:
                 self._model_next_t = st.position_t  # its clock went back: it rebooted
             if self.sensor_model is not None and st.position_t >= self._model_next_t:
                 self._model_next_t = st.position_t + 1.0 / self.sensor_rate_hz
                 pos = self.position_ned
                 value = self.sensor_model.concentration_at(pos, st.position_t)  # at its sim time
-                self._add_sample(st.position_t, float(value))
+                self._add_sample(Placed(t, float(value), local))
         elif kind == "ATTITUDE":
             st.attitude_rpy = (msg.roll, msg.pitch, msg.yaw)
             st.attitude_t = msg.time_boot_ms / 1000.0
@@ -212,7 +215,8 @@ class VehicleLink:
             name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else msg.name
             if name.rstrip("\x00") == self.gas_name and self.sensor_model is None:
                 self.gas_readings += 1
-                self._add_sample(msg.time_boot_ms / 1000.0, float(msg.value))
+                for placed in self.placer.reading(msg.time_boot_ms / 1000.0, float(msg.value)):
+                    self._add_sample(placed)
         elif kind == "EXTENDED_SYS_STATE":
             st.landed_state = msg.landed_state
         elif kind == "SYS_STATUS":
@@ -255,23 +259,18 @@ class VehicleLink:
         self._recent_set.add(raw)
         return False
 
-    def _add_sample(self, t: float, value: float) -> None:
-        """A reading at vehicle time ``t``: placed where the vehicle was then (its last
-        reported position moved on by its velocity), kept at the mission's sim time (the
-        time of samples.csv and of the progress lines)."""
-        st = self.state
-        if st.position_local is None:
-            return
-        lead = t - st.position_t
-        local = tuple(p + v * lead for p, v in zip(st.position_local, st.velocity_ned, strict=True))
-        pos = tuple(a + b for a, b in zip(local, self.offset_ned, strict=True))
-        sample = GasSample(self.clock.mission_time(self.sysid, t), pos, value)  # type: ignore[arg-type]
+    def _add_sample(self, placed: Placed) -> None:
+        """A reading placed on the vehicle's track (gcs/link/reading_placement.py), kept in
+        the mission frame at the mission's sim time (the time of samples.csv and of the
+        progress lines)."""
+        pos = tuple(a + b for a, b in zip(placed.local_ned, self.offset_ned, strict=True))
+        sample = GasSample(self.clock.mission_time(self.sysid, placed.t), pos, placed.value)  # type: ignore[arg-type]
         self.readings.append(sample)
-        if not math.isfinite(value):
+        if not math.isfinite(placed.value):
             return  # kept in readings only, for the sensor health check
         self.samples.append(sample)
-        self.state.concentration = value
-        self.state.concentration_t = t
+        self.state.concentration = placed.value
+        self.state.concentration_t = placed.t
 
     # -- state in the mission frame ----------------------------------------------------------
     @property
