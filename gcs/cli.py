@@ -420,6 +420,7 @@ def _run_run(args: argparse.Namespace) -> int:
             if live is None:
                 return EXIT_USAGE
             try:
+                vehicles.check_interrupt()  # a Ctrl-C while the live outputs opened
                 summary = run_mission(vehicles, scenario, args.speedup, args.sensor,
                                       live.listeners, args.gas_name,
                                       _lockstep_settings(args, live))  # fmt: skip

@@ -104,6 +104,21 @@ class SitlFleet:
         self.procs: list[subprocess.Popen] = []
         self.ports: list[int] = []
         self.links: Fleet | None = None  # the ground station's, once open (see opened)
+        self.interrupted: str | None = None  # a signal noted while starting (started_vehicles)
+
+    def note_interrupt(self, signum: int, _frame: object = None) -> None:
+        """Signal handler while the vehicles start: note SIGINT or SIGTERM, acted on at the
+        next :meth:`check_interrupt`."""
+        self.interrupted = signal.Signals(signum).name
+
+    def check_interrupt(self) -> None:
+        """KeyboardInterrupt if a signal was noted. Raised here, at a point of our choosing,
+        not from the handler: a KeyboardInterrupt raised inside the imports that run while
+        the vehicles boot can land in an ``exec`` of a string (dataclasses build their
+        methods so), and CPython 3.11 then remembers it as unhandled and ends the process by
+        SIGINT (exit -2) after everything else went right."""
+        if self.interrupted is not None:
+            raise KeyboardInterrupt(self.interrupted)
 
     def start(self, starts: list[tuple[float, float, float]]) -> list[str]:
         """Start one vehicle below each start position; returns the GCS's URLs. Nothing
@@ -170,10 +185,12 @@ class SitlFleet:
         task = asyncio.ensure_future(flight)
         end = time.monotonic() + watch_wall_s
         while not task.done() and time.monotonic() < end and not self.all_heard():
-            if (why := self.exited()) is not None:
+            why = self.exited()
+            if why is not None or self.interrupted is not None:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
+                self.check_interrupt()  # a signal before the flight's own handlers took over
                 raise LaunchError(why)
             await asyncio.wait({task}, timeout=WATCH_PERIOD_WALL_S)
         return await task
@@ -203,8 +220,10 @@ def started_vehicles(
     signing_key_file: Path | None = None,
 ) -> Iterator[SitlFleet]:
     """``drones`` vehicles started at once below their start positions; inside, SIGINT and
-    SIGTERM raise KeyboardInterrupt (until the flight's own handlers take over, see
-    gcs/runner.py); on the way out every vehicle is stopped.
+    SIGTERM are noted (:meth:`SitlFleet.note_interrupt`) until the flight's own handlers
+    take over (gcs/runner.py) and raise KeyboardInterrupt at the next
+    :meth:`SitlFleet.check_interrupt`: once the vehicles are spawned, wherever the caller
+    checks, and in the start watch; on the way out every vehicle is stopped.
     ``lockstep_bus``: (``--zenoh`` endpoint, fleet name): the vehicles step on the ground
     station's lockstep clock there (they wait for it to listen). ``signing_key_file``: the
     vehicles sign with this key (protocol/signing.py) and refuse what is not."""
@@ -217,9 +236,10 @@ def started_vehicles(
     # SIGINT too: a handler of our own keeps asyncio.run from installing its own, which only
     # cancels the main task, and a cancellation can be lost (Python 3.11's asyncio.wait_for
     # returns a result that arrives with it) before the flight's own handlers are in place
-    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in INTERRUPT_SIGNALS}
+    previous = {sig: signal.signal(sig, fleet.note_interrupt) for sig in INTERRUPT_SIGNALS}
     try:
         fleet.start(start_positions(scenario, drones, seed))
+        fleet.check_interrupt()
         yield fleet
     finally:
         fleet.stop()
@@ -252,7 +272,3 @@ def run_mission(
         return asyncio.run(vehicles.watch_start(flight))
     finally:
         vehicles.stop()
-
-
-def _raise_interrupt(*_args: object) -> None:
-    raise KeyboardInterrupt

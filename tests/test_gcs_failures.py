@@ -256,14 +256,19 @@ def test_no_gas_readings_from_any_vehicle_fails_with_a_hint(tmp_path, scenario):
                    "model")  # fmt: skip
 
 
-def test_ctrl_c_while_run_starts_its_vehicles_still_leaves_a_summary(tmp_path, scenario):
+@pytest.mark.parametrize("delay_s", [0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2])
+def test_ctrl_c_while_run_starts_its_vehicles_still_leaves_a_summary(tmp_path, scenario, delay_s):
+    # ``delay_s`` after the vehicles appear: while the ground station imports and opens its
+    # outputs. A KeyboardInterrupt raised in there could land inside a dataclass's exec and
+    # CPython 3.11 then ended the process by SIGINT (-2) after the summary: 1 try in 12.
     out = tmp_path / "out"
     run = _run(scenario, out)
     try:
         end = time.monotonic() + 60
         while len(pids_with_args("sitl", str(out))) < 2 and time.monotonic() < end:
-            time.sleep(0.02)
-        run.send_signal(signal.SIGINT)  # within run's 1 s start-up check, or just after
+            time.sleep(0.01)
+        time.sleep(delay_s)
+        run.send_signal(signal.SIGINT)  # within run's start-up, or just after
         err = _finish(run, 60)
     finally:
         stop_process(run)
