@@ -87,13 +87,15 @@ def gcs_command(*args: str) -> list[str]:
 def watch_failsafe(sitls: list[SitlProcess], timeout_s: float) -> dict[int, dict]:
     """Listen to every vehicle as a bystander (system id 250: its heartbeats do not count as
     the GCS's) until each has landed and disarmed; per sysid the modes seen, the first and
-    last positions heard (NED m), the largest horizontal drift from the first and the
-    greatest height (m)."""
+    last positions heard (NED m), the largest horizontal drift from where it was when its
+    heartbeat first said LAND (until then it flies on to its last GUIDED target, as
+    ArduCopter does) and the greatest height (m)."""
     seen = {
         s.sysid: {
             "modes": set(),
             "first": None,
             "last": None,
+            "landing_from": None,
             "drift": 0.0,
             "max_up": 0.0,
             "disarmed": False,
@@ -111,13 +113,16 @@ def watch_failsafe(sitls: list[SitlProcess], timeout_s: float) -> dict[int, dict
                 v = seen[sysid]
                 if m.get_type() == "HEARTBEAT":
                     v["modes"].add(m.custom_mode)
+                    if m.custom_mode == LAND and v["landing_from"] is None:
+                        v["landing_from"] = v["last"]
                     armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
                     v["disarmed"] = v["disarmed"] or (not armed and LAND in v["modes"])
                 else:
                     v["first"] = v["first"] or (m.x, m.y, m.z)
                     v["last"] = (m.x, m.y, m.z)
-                    drift = math.hypot(m.x - v["first"][0], m.y - v["first"][1])
-                    v["drift"] = max(v["drift"], drift)
+                    if (start := v["landing_from"]) is not None:
+                        drift = math.hypot(m.x - start[0], m.y - start[1])
+                        v["drift"] = max(v["drift"], drift)
                     v["max_up"] = max(v["max_up"], -m.z)
     finally:
         for mon in monitors.values():
@@ -202,7 +207,10 @@ def test_a_killed_gcs_leaves_every_drone_landed_and_its_outputs_readable(killed_
     for sysid, v in r["failsafe"].items():
         assert v["disarmed"] and LAND in v["modes"], (sysid, v)
         assert v["max_up"] < FENCE_ALT_MAX_M, (sysid, v)
-        assert v["drift"] < 3.0, (sysid, v)  # LAND comes down where it is
+        assert v["landing_from"] is not None and v["drift"] < 1.0, (
+            sysid,
+            v,
+        )  # LAND: down where it is
         n, e, d = v["last"]
         assert abs(n - 1.0) < 3.0 and -43.0 < e < 43.0 and abs(d) < 0.5, (sysid, v)  # on the
         assert math.hypot(n, e) < FENCE_RADIUS_M  # ground below the search plane, in the fence
