@@ -148,17 +148,20 @@ def test_a_parameter_list_is_split_into_datagrams_that_fit_the_mtu(tmp_path):
         end = time.monotonic() + 30.0
         while time.monotonic() < end:
             msg = gcs.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            raw.read()  # as it comes: a socket left unread overflows with telemetry when slow
             if msg is not None:
                 values[msg.param_index] = msg
                 if len(values) == msg.param_count:
                     break
+        time.sleep(0.5)  # the list's last datagrams to the raw peer
         raw.read()
     count = next(iter(values.values())).param_count
     assert sorted(values) == list(range(count)), "every parameter once"
     frames = [frames_of(d) for d in raw.datagrams]
     param_frames = [f for fs in frames for f in fs if f[7] == mav.MAVLINK_MSG_ID_PARAM_VALUE]
     assert len(param_frames) == count  # the raw peer got the same list
-    sizes = [len(d) for d in raw.datagrams]
-    assert max(sizes) <= MAX_DATAGRAM_BYTES
-    assert max(sizes) > MAX_DATAGRAM_BYTES - 280  # packed: a next frame would not have fit
-    assert len(raw.datagrams) < count / 10
+    assert max(len(d) for d in raw.datagrams) <= MAX_DATAGRAM_BYTES
+    carrying = [d for d, fs in zip(raw.datagrams, frames, strict=True)
+                if any(f[7] == mav.MAVLINK_MSG_ID_PARAM_VALUE for f in fs)]  # fmt: skip
+    assert max(len(d) for d in carrying) > MAX_DATAGRAM_BYTES - 280  # packed: no room left
+    assert len(carrying) < count / 10
