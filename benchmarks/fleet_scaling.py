@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs.launcher import free_tcp_port
 
+RUN_ALL_ARGS = ["--plot", "docs/fleet-scaling.png"]  # benchmarks/run_all.py: the README figure
 PLUMEFLEET = str(Path(sys.executable).with_name("plumefleet"))  # the console script
 
 

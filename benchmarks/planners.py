@@ -65,6 +65,7 @@ SPEED_XY, SPEED_UP, SPEED_DOWN = 5.0, 5.0, 3.0  # m/s
 ACCEL_XY, ACCEL_Z = 9.81 * math.tan(math.radians(30.0)), 4.0  # m/s^2
 NOISES = (0.0, 0.01, 0.05)
 SEEDS = range(10)
+RUN_ALL_ARGS = ["--check-real", "2"]  # benchmarks/run_all.py: the real missions too
 FOUND_M, CLOSE_M = 1.0, 0.5
 MARKERS = ("<!-- planners-benchmark:start -->", "<!-- planners-benchmark:end -->")
 SCENARIOS = {

@@ -48,6 +48,7 @@ from sitl.simulation import Simulation
 from sitl.telemetry import MSG_IDS
 
 ROOT = Path(__file__).resolve().parents[1]
+RUN_ALL_ARGS = ["--sim-rate-hz", "500"]  # benchmarks/run_all.py: the lower SIM_RATE_HZ too
 SPEEDUP_RUNS = 3
 SPEEDUP_SIM_S = 120.0
 SHARE_WALL_S = 15.0

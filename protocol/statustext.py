@@ -31,8 +31,10 @@ def statustext_chunks(text: str, text_id: int) -> list[tuple[bytes, int, int]]:
 class StatusTextAssembler:
     """Whole texts from received STATUSTEXTs: :meth:`add` returns the text once complete
     (at once for id 0), else None. Chunks of one id from one sender are joined in
-    ``chunk_seq`` order; a text whose chunks were lost in part is given as far as it came
-    when the sender starts another id (marked "..." where chunks are missing)."""
+    ``chunk_seq`` order; a text whose chunks were lost in part (its last one too) is given
+    as far as it came as soon as the sender sends any other text, short or long (marked
+    "..." where chunks are missing): a sender sends a text's chunks back to back. MAVSDK
+    drops such a text; here it reaches the event log, late and marked."""
 
     def __init__(self) -> None:
         self._parts: dict[int, dict[int, str]] = {}
@@ -42,9 +44,9 @@ class StatusTextAssembler:
         if isinstance(text, bytes):
             text = text.decode("utf-8", "replace")
         text = text.split("\x00", 1)[0]
-        if text_id == 0:
-            return [text]
         done = [self._joined(other) for other in list(self._parts) if other != text_id]
+        if text_id == 0:
+            return [*done, text]
         parts = self._parts.setdefault(text_id, {})
         parts[chunk_seq] = text
         if len(text.encode("utf-8")) < TEXT_BYTES:  # the last chunk
@@ -54,4 +56,5 @@ class StatusTextAssembler:
     def _joined(self, text_id: int) -> str:
         parts = self._parts.pop(text_id)
         last = max(parts)
-        return "".join(parts.get(seq, "...") for seq in range(last + 1))
+        cut_short = len(parts[last].encode("utf-8")) == TEXT_BYTES  # its last chunk was lost
+        return "".join(parts.get(seq, "...") for seq in range(last + 1)) + "..." * cut_short

@@ -146,6 +146,46 @@ def test_leader_search_radius_never_shrinks_below_the_placement_floor():
     assert swarm.search_radius == LEADER_SEARCH_FLOOR_M
 
 
+def test_separation_is_recorded_from_fresh_positions_only():
+    """A drone whose link went dark flies on: its last-heard position is no measure of how
+    close the others come (real VehicleLinks fed LOCAL_POSITION_NED bytes, sim time set)."""
+    from gcs.link.clock import LockstepClock
+    from gcs.link.members import Particle
+    from gcs.link.vehicle_link import VehicleLink
+    from gcs.search.search_loop import POSITION_FRESH_SIM_S, SearchLoop
+    from protocol.mavlink import mavlink as mav
+    from protocol.mavlink import new_codec
+
+    clock, ground = LockstepClock(), new_codec(255, 190)
+    links = {s: VehicleLink(s, None, ("127.0.0.1", 1), ground, clock, (0.0, 0.0, 0.0))
+             for s in (1, 2, 3)}  # fmt: skip
+
+    def heard(sysid: int, t_s: float, east: float) -> None:
+        msg = mav.MAVLink_local_position_ned_message(round(1000 * t_s), 0.0, east, -20.0,
+                                                     0.0, 0.0, 0.0)  # fmt: skip
+        links[sysid].handle(ground.parse_buffer(msg.pack(new_codec(sysid, 1)))[0])
+
+    class Record:  # the parts of a Mission that SearchLoop._record_separation reads
+        min_separation = math.inf
+        clock = LockstepClock()  # speedup 1: the sim-time bound rules
+        fleet = type("Fleet", (), {"positions": staticmethod(
+            lambda sysids: np.array([links[s].position_ned for s in sysids]))})  # fmt: skip
+        record = SearchLoop._record_separation
+
+    record, particles = Record(), [Particle(v, (0.0, 0.0, -20.0)) for v in links.values()]
+    heard(3, 7.0, 0.1)  # vehicle 3 last heard 3 s ago, 0.1 m from where vehicle 1 is now
+    clock.set_time(10.0)
+    heard(1, 9.9, 0.0)
+    heard(2, 9.9, 5.0)
+    assert links[3].position_age_s() == pytest.approx(3.0)
+    assert links[3].position_age_s() > POSITION_FRESH_SIM_S >= links[1].position_age_s()
+    record.record(particles)
+    assert record.min_separation == pytest.approx(5.0)
+    heard(3, 10.0, 2.0)  # heard again: counted
+    record.record(particles)
+    assert record.min_separation == pytest.approx(2.0)
+
+
 def test_guard_off_leaves_targets_alone():
     targets = np.array([[1, 0, -20], [1, 0.1, -20]], float)
     safe, changed = SeparationGuard(0.0, LO, HI).apply(targets, targets)

@@ -49,3 +49,11 @@ def test_a_text_with_a_lost_chunk_is_given_as_far_as_it_came_when_the_next_begin
     joined = StatusTextAssembler()
     got = [t for m in (first[0], first[2], *second) for t in joined.add(m.text, m.id, m.chunk_seq)]
     assert got == ["a" * 50 + "..." + "a" * 20, "b" * 60]
+
+
+def test_a_text_whose_last_chunk_was_lost_is_given_when_a_short_text_follows():
+    first = _over_the_wire("c" * 120, 4)
+    short = _over_the_wire("Mode LAND", 0)
+    joined = StatusTextAssembler()
+    got = [t for m in (*first[:2], *short) for t in joined.add(m.text, m.id, m.chunk_seq)]
+    assert got == ["c" * 100 + "...", "Mode LAND"]

@@ -279,6 +279,12 @@ class VehicleLink:
         local = self.state.position_local or (0.0, 0.0, 0.0)
         return tuple(a + b for a, b in zip(local, self.offset_ned, strict=True))  # type: ignore[return-value]
 
+    def position_age_s(self) -> float:
+        """Sim seconds since the latest position was measured (infinite before the first)."""
+        if self.state.position_local is None:
+            return math.inf
+        return self.clock.now() - self.clock.mission_time(self.sysid, self.state.position_t)
+
     def alive(self, timeout_wall_s: float) -> bool:
         """Heard a heartbeat within ``timeout_wall_s`` wall seconds."""
         return self.clock.wall() - self.state.heartbeat_wall <= timeout_wall_s

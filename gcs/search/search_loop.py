@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gcs.link.members import Particle
 from gcs.link.vehicle_link import GasSample
 from gcs.planners import Observation, Planner, make_planner
 from gcs.planners.stopping import search_converged
@@ -22,6 +23,8 @@ from gcs.search.separation import SeparationGuard
 __all__ = ["SearchLoop"]
 
 NEGATIVE_SIGMAS = 5.0  # a reading below -5 sigma of the sensor's absolute noise is a fault
+POSITION_FRESH_SIM_S = 1.0  # separation counts positions at most 10 telemetry periods old ...
+POSITION_FRESH_MIN_WALL_S = 0.3  # ... and at least 0.3 wall s (a fast run on a busy machine)
 
 
 class SearchLoop:
@@ -163,10 +166,17 @@ class SearchLoop:
         safe, _ = (guard or self.guard).apply(targets, pos, lead)
         for p, target in zip(active, safe, strict=True):
             p.vehicle.goto(tuple(float(x) for x in target), 0.0)
-        self._record_separation(pos)
+        self._record_separation(active)
 
-    def _record_separation(self, pos: np.ndarray) -> None:
-        """Keep the smallest distance between any two drones seen so far (``pos``: (N, 3))."""
+    def _record_separation(self, particles: list[Particle]) -> None:
+        """Keep the smallest distance between any two of ``particles``' drones seen so far,
+        from positions at most POSITION_FRESH_SIM_S old (POSITION_FRESH_MIN_WALL_S of wall
+        time at least): a drone whose link has gone dark flies on to its target, so its
+        last-heard position is not where it is."""
+        fresh_s = max(POSITION_FRESH_SIM_S, POSITION_FRESH_MIN_WALL_S * self.clock.speedup)
+        fresh = [p.vehicle.sysid for p in particles
+                 if p.vehicle.position_age_s() <= fresh_s]  # fmt: skip
+        pos = self.fleet.positions(fresh)
         if len(pos) >= 2:
             gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
             np.fill_diagonal(gaps, np.inf)
