@@ -2,13 +2,13 @@
 
 A benchmark is any ``benchmarks/*.py`` but this file and names starting with ``_``; each is
 run as ``python benchmarks/NAME.py [ARGS]`` from the project root, one after the other (never
-two at once: they measure the machine), and must print one JSON object as its last line of
-stdout. ARGS: a script may hold a module-level ``RUN_ALL_ARGS = ["--flag", "value"]`` (a
-literal list, read without importing it); ``RUN_ALL_ARGS = None`` means it runs only when
-named (a long soak, say), as do the names in ``--skip`` (default: soak). Its medians and
-same-run baselines are its own; this only collects them, with the machine described (CPU
-model, cores, memory, Python, and the load average before and after each benchmark, since
-figures here are only comparable within one run).
+two at once: they measure the machine), and must end its stdout with one JSON object (on
+one line or indented). ARGS: a script may hold a module-level ``RUN_ALL_ARGS = ["--flag",
+"value"]`` (a literal list, read without importing it); ``RUN_ALL_ARGS = None`` means it
+runs only when named (a long soak, say), as do the names in ``--skip`` (default: soak).
+Its medians and same-run baselines are its own; this only collects them, with the machine
+described (CPU model, cores, memory, Python, and the load average before and after each
+benchmark, since figures here are only comparable within one run).
 
 ``python benchmarks/run_all.py [NAME ...] [--skip NAME ...] [--out FILE] [--timeout S]``:
 only those names (``physics`` or ``physics.py``), the file to write (default
@@ -91,6 +91,20 @@ def load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+def last_json(stdout: str) -> dict | None:
+    """The JSON object that ends ``stdout``, on one line or indented over several (it
+    starts on the last line that begins with "{" and parses to the end); None if none."""
+    lines = stdout.rstrip().splitlines()
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith("{"):
+            try:
+                value = json.loads("\n".join(lines[i:]))
+            except json.JSONDecodeError:
+                continue
+            return value if isinstance(value, dict) else None
+    return None
+
+
 def run(script: Path, timeout_s: float) -> dict:
     """Run one benchmark; its JSON (or why there is none), wall time and load averages."""
     started, load_before = time.monotonic(), load()
@@ -101,10 +115,10 @@ def run(script: Path, timeout_s: float) -> dict:
         return {"error": f"stopped after {timeout_s:g} s", "wall_s": timeout_s,
                 "load_before": load_before, "load_after": load()}  # fmt: skip
     out = {"wall_s": time.monotonic() - started, "load_before": load_before, "load_after": load()}
-    lines = proc.stdout.strip().splitlines()
-    try:
-        out["result"] = json.loads(lines[-1])
-    except (IndexError, json.JSONDecodeError):
+    result = last_json(proc.stdout)
+    if result is not None:
+        out["result"] = result
+    else:
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         out["error"] = f"exit {proc.returncode}, no JSON on stdout: {tail}"
         return out

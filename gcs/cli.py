@@ -404,6 +404,9 @@ def _run_run(args: argparse.Namespace) -> int:
     if scenario is None or not _out_writable(args.out, "run"):
         return EXIT_USAGE
     drones = args.drones if args.drones is not None else len(scenario.fleet.start_ned)
+    if drones < 2:  # a scenario file without [fleet] start_ned rows
+        return fail("run", f"{args.scenario}: [fleet] start_ned gives {drones} drone(s) and a "
+                           "swarm needs 2: add start rows or give --drones N")  # fmt: skip
     key_file = _new_signing_key(args.out) if args.signing else None
     if key_file is False:
         return EXIT_USAGE

@@ -151,6 +151,32 @@ def test_publisher_caps_the_state_rate_and_answers_the_summary_query(bus_pair):
     pub.close(linger_s=0.0)
 
 
+def test_the_bus_lingers_for_summary_queries_only_when_someone_heard_the_summary(bus_pair):
+    gcs, reader = bus_pair
+    alone = BusPublisher(open_session(f"tcp/127.0.0.1:{free_tcp_port()}", "listen"), "t5")
+    # nobody subscribes: its close does not wait its linger out
+    alone.listener("summary", {"converged": True, "iterations": 3})
+    started = time.monotonic()
+    alone.close(linger_s=120.0)
+    assert time.monotonic() - started < 60.0
+    heard: queue.Queue = queue.Queue()
+    sub = reader.declare_subscriber("plumefleet/t6/mission/summary", heard.put)
+    pub = BusPublisher(gcs, "t6")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # until the two sessions have met and it is heard
+        pub.listener("summary", {"converged": True, "iterations": 4})
+        with contextlib.suppress(queue.Empty):
+            heard.get(timeout=0.5)
+            break
+    closing = threading.Thread(target=pub.close, kwargs={"linger_s": 8.0})
+    closing.start()  # lingers: a subscriber that heard the summary may ask for it
+    replies = [r.ok for r in reader.get("plumefleet/t6/mission/summary", timeout=10.0) if r.ok]
+    assert json.loads(replies[0].payload.to_string())["iterations"] == 4
+    assert closing.is_alive()
+    sub.undeclare()
+    closing.join(60)
+
+
 def test_a_stalled_bus_drops_messages_and_never_blocks_the_caller(bus_pair):
     gcs, _ = bus_pair
     release = threading.Event()

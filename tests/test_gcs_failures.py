@@ -277,6 +277,18 @@ def test_ctrl_c_while_run_starts_its_vehicles_still_leaves_a_summary(tmp_path, s
     assert pids_with_args("sitl", str(out)) == []
 
 
+def test_a_scenario_with_fewer_than_two_starts_and_no_drone_count_is_one_line_and_exit_2(tmp_path):
+    scenario = tmp_path / "noisy.toml"
+    scenario.write_text("[sensor]\nnoise_rel = 0.01\n")  # no [fleet] start_ned rows
+    result = subprocess.run([sys.executable, "-m", "gcs.cli", "run", "--scenario", str(scenario),
+                             "--out", str(tmp_path / "out")], cwd=ROOT, capture_output=True,
+                            text=True, timeout=60)  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "swarm needs 2" in result.stderr
+    assert "--drones N" in result.stderr
+    assert pids_with_args("sitl", str(tmp_path)) == []  # nothing was started
+
+
 @pytest.mark.parametrize("name", ["", "ELEVENCHARS", "TWO WORDS"])
 def test_a_bad_gas_name_is_one_line_and_exit_2(tmp_path, name):
     for cmd in (["gcs", "--vehicle", "udpout:127.0.0.1:9"], ["run"]):

@@ -112,8 +112,8 @@ class BusPublisher:
             if kind in _LATEST:
                 with self._lock:
                     self._latest[kind] = data
-            if kind == "summary":
-                self._summary_wall = time.monotonic()
+            if kind == "summary" and pub.matching_status.matching:
+                self._summary_wall = time.monotonic()  # someone listens: answer it a while
             pub.put(data)
             self.published += 1
         except Exception:  # the bus must never take the mission down
@@ -130,7 +130,9 @@ class BusPublisher:
 
     def close(self, timeout_s: float = 5.0, linger_s: float = 1.0) -> None:
         """Publish what is queued (up to ``timeout_s``), answer summary queries for
-        ``linger_s`` after the summary went out, then close the session."""
+        ``linger_s`` after the summary went out when a subscriber heard it (one that hears
+        the summary may ask for it next; with nobody listening, the run ends at once), then
+        close the session."""
         self._closing.set()
         self._thread.join(timeout_s)
         if self._summary_wall is not None:
