@@ -56,5 +56,5 @@ class StatusTextAssembler:
     def _joined(self, text_id: int) -> str:
         parts = self._parts.pop(text_id)
         last = max(parts)
-        cut_short = len(parts[last].encode("utf-8")) == TEXT_BYTES  # its last chunk was lost
+        cut_short = len(parts[last].encode("utf-8")) >= TEXT_BYTES  # its last chunk was lost
         return "".join(parts.get(seq, "...") for seq in range(last + 1)) + "..." * cut_short
