@@ -168,9 +168,10 @@ def test_separation_is_recorded_from_fresh_positions_only():
     class Record:  # the parts of a Mission that SearchLoop._record_separation reads
         min_separation = math.inf
         clock = LockstepClock()  # speedup 1: the sim-time bound rules
-        fleet = type("Fleet", (), {"positions": staticmethod(
-            lambda sysids: np.array([links[s].position_ned for s in sysids]))})  # fmt: skip
-        record = SearchLoop._record_separation
+
+        def record(self, particles: list) -> None:
+            positions = np.array([p.vehicle.position_ned for p in particles])
+            SearchLoop._record_separation(self, particles, positions)
 
     record, particles = Record(), [Particle(v, (0.0, 0.0, -20.0)) for v in links.values()]
     heard(3, 7.0, 0.1)  # vehicle 3 last heard 3 s ago, 0.1 m from where vehicle 1 is now

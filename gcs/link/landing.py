@@ -96,7 +96,8 @@ class Landing:
             if self.clock.now() > end:
                 self.event("vehicles still armed after the landing timeout")
                 return
-            self._record_separation(self._active())
+            active = self._active()
+            self._record_separation(active, self.fleet.positions([p.vehicle.sysid for p in active]))
             await self.clock.sleep(0.5)
         self.event("all vehicles landed and disarmed")
 

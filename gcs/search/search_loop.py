@@ -166,17 +166,16 @@ class SearchLoop:
         safe, _ = (guard or self.guard).apply(targets, pos, lead)
         for p, target in zip(active, safe, strict=True):
             p.vehicle.goto(tuple(float(x) for x in target), 0.0)
-        self._record_separation(active)
+        self._record_separation(active, pos)
 
-    def _record_separation(self, particles: list[Particle]) -> None:
-        """Keep the smallest distance between any two of ``particles``' drones seen so far,
-        from positions at most POSITION_FRESH_SIM_S old (POSITION_FRESH_MIN_WALL_S of wall
-        time at least): a drone whose link has gone dark flies on to its target, so its
-        last-heard position is not where it is."""
+    def _record_separation(self, particles: list[Particle], positions: np.ndarray) -> None:
+        """Keep the smallest distance between any two of ``particles``' drones seen so far
+        (``positions``: theirs, (N, 3)), from positions at most POSITION_FRESH_SIM_S old
+        (POSITION_FRESH_MIN_WALL_S of wall time at least): a drone whose link has gone dark
+        flies on to its target, so its last-heard position is not where it is."""
         fresh_s = max(POSITION_FRESH_SIM_S, POSITION_FRESH_MIN_WALL_S * self.clock.speedup)
-        fresh = [p.vehicle.sysid for p in particles
-                 if p.vehicle.position_age_s() <= fresh_s]  # fmt: skip
-        pos = self.fleet.positions(fresh)
+        fresh = [p.vehicle.position_age_s() <= fresh_s for p in particles]
+        pos = positions[np.array(fresh, dtype=bool)]
         if len(pos) >= 2:
             gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
             np.fill_diagonal(gaps, np.inf)
