@@ -1,7 +1,8 @@
 """Lockstep (issue 10 items 1-3): ``plumefleet run --lockstep --speedup max`` with real sitl
 processes, MAVLink on 127.0.0.1 and the clock over zenoh. Two runs with one seed give the
 same samples.csv byte for byte and the same summary.json but for its wall-clock figures, the
-second with every round a single step (no merged rounds: merging must change nothing); a bus
+second with every round a single step and the vehicles' physics in Python alone
+(PLUMEFLEET_NATIVE=0: neither merged rounds nor the compiled batch may change a bit); a bus
 subscriber sees every vehicle answer every round at exactly the round's end; a vehicle
 killed in flight leaves the barrier and is judged lost in sim time."""
 
@@ -129,8 +130,9 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
     finally:
         stop_process(run)
     single = SINGLE_STEPS + f"sys.exit(c.main({_run_args(scenario, tmp_path / 'b')!r}))"
+    python_only = {**os.environ, "PLUMEFLEET_NATIVE": "0"}  # no compiled batch (sitl/_flight.c)
     second = subprocess.run([sys.executable, "-c", single], cwd=ROOT, capture_output=True,
-                            text=True, timeout=400)  # fmt: skip
+                            text=True, timeout=400, env=python_only)  # fmt: skip
     assert run.returncode in (0, 1), err[-2000:]
     assert second.returncode == run.returncode, second.stderr[-2000:]
     a = json.loads((tmp_path / "a" / "summary.json").read_text())
@@ -139,6 +141,9 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
     assert a["iterations"] == 8 or a["converged"]
     samples = (tmp_path / "a" / "samples.csv").read_bytes()
     assert samples.count(b"\n") > 100  # three drones' readings over the search
+    for run_dir, physics in (("a", "(compiled batch)"), ("b", "(Python)")):
+        log = (tmp_path / run_dir / "logs" / "sitl-1.log").read_text()
+        assert physics in log.splitlines()[0], log[:300]
     assert samples == (tmp_path / "b" / "samples.csv").read_bytes()
     assert _comparable(a) == _comparable(b)
     assert a["wall_time_s"] > 0 and a["sim_wall_ratio"] > 0  # measured, not assumed
