@@ -42,7 +42,7 @@ final_action = "{final_action}"
 """
 ITERATION = re.compile(r"iteration +(\d+)/\d+")
 # summary.json keys that measure wall time and so differ between two identical runs
-WALL_KEYS = {"wall_time_s", "sim_wall_ratio"}
+WALL_KEYS = {"wall_time_s", "sim_wall_ratio", "heartbeat_gap_max_wall_s"}
 CLOCK_WALL_KEYS = {"round_wall_ms"}
 CLOCK_SCHEDULE_KEYS = {"rounds"}  # grants: fewer when steps merge, the steps are the same
 # ``plumefleet ARGS`` with every lockstep round one step (gcs/link/lockstep.py MERGE_MAX_S)
@@ -57,10 +57,11 @@ def _scenario(tmp_path, iterations: int, final_action: str = "land", min_iterati
     return path
 
 
-def _run_args(scenario, out, bus: str | None = None) -> list[str]:
-    """``run --lockstep --speedup max`` of three drones on ``bus`` (default: a free port)."""
+def _run_args(scenario, out, bus: str | None = None, speedup: str = "max") -> list[str]:
+    """``run --lockstep --speedup SPEEDUP`` of three drones on ``bus`` (default: a free
+    port)."""
     bus = bus or f"tcp/127.0.0.1:{free_tcp_port()}"
-    return ["run", "--lockstep", "--speedup", "max", "--drones", "3", "--seed", "7",
+    return ["run", "--lockstep", "--speedup", speedup, "--drones", "3", "--seed", "7",
             "--scenario", str(scenario), "--rerun", "off", "--zenoh", bus,
             "--out", str(out)]  # fmt: skip
 
@@ -108,8 +109,9 @@ def _comparable(summary: dict) -> dict:
     out["clock"] = {k: v for k, v in summary["clock"].items()
                     if k not in CLOCK_WALL_KEYS | CLOCK_SCHEDULE_KEYS}  # fmt: skip
     out["vehicles"] = {
-        sysid: {**v, "clock": {k: x for k, x in v["clock"].items()
-                               if k not in VEHICLE_CLOCK_WALL_KEYS}}
+        sysid: {**{k: x for k, x in v.items() if k not in WALL_KEYS},
+                "clock": {k: x for k, x in v["clock"].items()
+                          if k not in VEHICLE_CLOCK_WALL_KEYS}}
         for sysid, v in summary["vehicles"].items()
     }  # fmt: skip
     return out
@@ -179,12 +181,14 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
 
 
 def test_a_vehicle_killed_in_lockstep_leaves_the_barrier_and_is_lost_in_sim_time(tmp_path):
-    # long enough that the kill (after the launcher's start-up watch) comes mid-search
+    # long enough that the kill (after the launcher's start-up watch) comes mid-search: paced
+    # at 10x, so a fast machine does not finish the search before the watch ends
     scenario = _scenario(tmp_path, iterations=100, final_action="hold", min_iterations=100)
     out = tmp_path / "out"
     bus = f"tcp/127.0.0.1:{free_tcp_port()}"
-    run = subprocess.Popen([sys.executable, "-m", "gcs.cli", *_run_args(scenario, out, bus)],
-                           cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    args = _run_args(scenario, out, bus, speedup="10")
+    run = subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT,
+                           stderr=subprocess.PIPE, text=True)  # fmt: skip
     # a vehicle that exits within the launcher's start-up watch (from about when the mission
     # starts connecting) is a launch failure, not a loss: kill it after that
     watch_end = math.inf
