@@ -3,10 +3,14 @@
 The task, the same for both simulators: hovering at 10 m, fly to a point 10 m higher and
 1 m north and east (yaw 0.3 rad) for ``SIM_SECONDS``, physics stepped at 1 kHz with the
 controller's output held between its updates at 500 Hz. Ours: :class:`sitl.simulation.
-Simulation` (RK4 of (2.22), synergetic + PD control). RotorPy 3.0.0 (the ``bench`` extra):
+Simulation` (RK4 of (2.22), synergetic + PD control), advanced in the vehicle's batches of
+``BATCH_STEPS`` (compiled, sitl/_flight.c; ``compiled`` says whether it was built), and
+``ours_python``: the same task one :meth:`Simulation.step` at a time, the Python modules
+alone (what the compiled batch repeats to the bit). RotorPy 3.0.0 (the ``bench`` extra):
 ``Multirotor.step`` (scipy's RK45 over each 1 ms step, the Hummingbird airframe, its defaults)
 and ``SE3Control.update``. The two alternate ``ROUNDS`` times in one process; a round times
-ours ``OURS_REPEATS`` times over (it is that much faster) and RotorPy once. Printed: per-round
+ours ``OURS_REPEATS`` times over (``BATCH_REPEATS`` times more when batched; it is that much
+faster) and RotorPy once. Printed: per-round
 steps/s of each and their ratio, the medians, and the distance each ended from its target (so
 a fast run that flew somewhere else shows). ``plant_only_steps_per_s``: our plant alone with
 fixed rotor speeds, in the same process. Steps/s are per CPU second of this process
@@ -24,31 +28,43 @@ import time
 
 from sitl.control import Setpoint
 from sitl.dynamics import Plant
-from sitl.simulation import Simulation
+from sitl.simulation import NATIVE, Simulation
+from sitl.vehicle import SERVICE_S
 
 SIM_SECONDS = 5.0
 PHYSICS_HZ = 1000
 CONTROL_EVERY = 2  # physics steps per controller update (500 Hz)
 ROUNDS = 3
 OURS_REPEATS = 10
+BATCH_STEPS = round(SERVICE_S * PHYSICS_HZ)  # the vehicle's batch: 10 steps
+BATCH_REPEATS = 5  # the compiled batch is that much faster again
 START_ALT_M, CLIMB_M, ACROSS_M, YAW_RAD = 10.0, 10.0, 1.0, 0.3
 
 
-def ours() -> tuple[float, float]:
-    """Steps/s of our plant + controller on the task, and the final distance to the target."""
+def ours(batch: int | None) -> tuple[float, float]:
+    """Steps/s of our plant + controller on the task, and the final distance to the target.
+
+    ``batch``: steps per :meth:`Simulation.advance` call (the vehicle's ``BATCH_STEPS``;
+    compiled where sitl/_flight.c is built); None: one :meth:`Simulation.step` call per step,
+    the Python modules alone (the reference the compiled batch repeats)."""
     steps = round(SIM_SECONDS * PHYSICS_HZ)
     target = (ACROSS_M, ACROSS_M, -(START_ALT_M + CLIMB_M))
     setpoint = Setpoint(position_ned=target, yaw_rad=YAW_RAD)
+    repeats = OURS_REPEATS * (1 if batch is None else BATCH_REPEATS)
     elapsed = 0.0
-    for _ in range(OURS_REPEATS):
+    for _ in range(repeats):
         sim = Simulation(initial_state=(0.0, 0.0, -START_ALT_M) + (0.0,) * 9)
         assert sim.physics_rate_hz == PHYSICS_HZ
         assert round(PHYSICS_HZ / sim.gains.rate_hz) == CONTROL_EVERY
         t0 = time.process_time()
-        for _ in range(steps):
-            sim.step(setpoint)
+        if batch is None:
+            for _ in range(steps):
+                sim.step(setpoint)
+        else:
+            for _ in range(steps // batch):
+                sim.advance(batch, setpoint)
         elapsed += time.process_time() - t0
-    return OURS_REPEATS * steps / elapsed, math.dist(sim.plant.state[:3], target)
+    return repeats * steps / elapsed, math.dist(sim.plant.state[:3], target)
 
 
 def rotorpy() -> tuple[float, float]:
@@ -99,14 +115,18 @@ def plant_only() -> float:
 def main() -> None:
     rounds = []
     for _ in range(ROUNDS):
-        ours_sps, ours_err = ours()
+        ours_sps, ours_err = ours(BATCH_STEPS)
+        python_sps, python_err = ours(None)
         theirs_sps, theirs_err = rotorpy()
         rounds.append(
             {
                 "ours_steps_per_s": round(ours_sps),
+                "ours_python_steps_per_s": round(python_sps),
                 "rotorpy_steps_per_s": round(theirs_sps),
                 "ratio": round(ours_sps / theirs_sps, 1),
+                "python_ratio": round(python_sps / theirs_sps, 1),
                 "ours_final_error_m": round(ours_err, 3),
+                "ours_python_final_error_m": round(python_err, 3),
                 "rotorpy_final_error_m": round(theirs_err, 3),
             }
         )
@@ -123,6 +143,8 @@ def main() -> None:
                 "realtime_factor": round(ours_median / PHYSICS_HZ, 1),
                 "rotorpy_steps_per_s": statistics.median(r["rotorpy_steps_per_s"] for r in rounds),
                 "ratio_median": statistics.median(r["ratio"] for r in rounds),
+                "python_ratio_median": statistics.median(r["python_ratio"] for r in rounds),
+                "compiled": NATIVE,
                 "plant_only_steps_per_s": round(plant_only()),
                 "python": platform.python_version(),
             }

@@ -46,6 +46,7 @@ from protocol.mavlink import mavlink as mav
 from sitl.control import Setpoint
 from sitl.simulation import Simulation
 from sitl.telemetry import MSG_IDS
+from sitl.vehicle import SERVICE_S
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_ALL_ARGS = ["--sim-rate-hz", "500"]  # benchmarks/run_all.py: the lower SIM_RATE_HZ too
@@ -58,14 +59,16 @@ TEN_HZ = ("ATTITUDE", "LOCAL_POSITION_NED")
 
 def bare_realtime_factor(sim_seconds: float = 20.0, rate_hz: float = 1000.0) -> float:
     """Sim seconds per CPU second of plant + controller holding a hover, no MAVLink, with
-    physics at ``rate_hz``."""
+    physics at ``rate_hz``, in the vehicle's batches (``SERVICE_S`` of sim time each, through
+    :meth:`Simulation.advance`: compiled where sitl/_flight.c is built)."""
     sim = Simulation(physics_rate_hz=rate_hz, initial_state=(0.0, 0.0, -10.0) + (0.0,) * 9)
     hold = Setpoint.hold((0.0, 0.0, -10.0), 0.0)
-    steps = round(sim_seconds * sim.physics_rate_hz)
+    batch = max(1, round(SERVICE_S * sim.physics_rate_hz))
+    batches = round(sim_seconds / SERVICE_S)
     t0 = time.process_time()
-    for _ in range(steps):
-        sim.step(hold)
-    return sim_seconds / (time.process_time() - t0)
+    for _ in range(batches):
+        sim.advance(batch, hold)
+    return batches * batch * sim.dt / (time.process_time() - t0)
 
 
 def cpu_seconds(pid: int) -> float:

@@ -45,6 +45,10 @@ def mission_summary(mission: Mission, estimate: SourceEstimate | None) -> dict[s
         "true_max_of": m.plume.truth,  # the steady field, or an unsteady one's time average
         "min_separation_m": m.min_separation if math.isfinite(m.min_separation) else None,
         "gcs_tick_late_ms": _lateness_ms(m.tick_late_s),
+        # the longest wall time between two heartbeats of any vehicle (outages included)
+        "heartbeat_gap_max_wall_s": round(
+            max((p.vehicle.state.heartbeat_gap_max_wall_s for p in m.particles), default=0.0), 3
+        ),
         "sim_wall_ratio": m.clock.sim_wall_ratio(),  # measured from the vehicles' clocks
         "clock": m.clock.report(),  # how sim time was kept (gcs/link/clock.py)
     }
@@ -94,6 +98,7 @@ def mission_summary(mission: Mission, estimate: SourceEstimate | None) -> dict[s
             "duplicates_ignored": p.vehicle.duplicates,
             "acks_not_answering": p.vehicle.acks.to_json(),  # gcs/link/command_acks.py
             "clock": m.clock.vehicle_report(p.vehicle.sysid),
+            "heartbeat_gap_max_wall_s": round(p.vehicle.state.heartbeat_gap_max_wall_s, 3),
         }
         for p in m.particles
     }

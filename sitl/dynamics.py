@@ -269,6 +269,25 @@ class Plant:
         return rest
 
     @property
+    def resting(self) -> bool:
+        """The state is the rest state the ground last gave (nothing has moved it since)."""
+        return self.state is self._resting
+
+    def load(
+        self,
+        state: State,
+        time_s: float,
+        rotor_speeds: tuple[float, float, float, float],
+        resting: bool,
+    ) -> None:
+        """Take a state flown elsewhere (sitl/_flight.c): the inputs are worked out afresh at
+        the next :meth:`step`, which gives what they were (they depend on the command alone
+        while there is no motor lag)."""
+        self.state, self.time_s, self.rotor_speeds = state, time_s, rotor_speeds
+        self._resting = state if resting else None
+        self._command = None
+
+    @property
     def on_ground(self) -> bool:
         """True while the vehicle rests on the ground plane."""
         return self.ground and self.state[2] >= 0.0 and self.state[5] == 0.0

@@ -43,7 +43,7 @@ from sitl.guided_commands import TargetRate, TargetStamps
 from sitl.link import Link
 from sitl.mission_protocol import MissionProtocol
 from sitl.profile import DEFAULT, Profile
-from sitl.simulation import Simulation
+from sitl.simulation import NATIVE, Simulation
 from sitl.telemetry import Telemetry
 
 if TYPE_CHECKING:
@@ -256,7 +256,9 @@ class Vehicle:
         signal.signal(signal.SIGTERM, self.stop)
         signal.signal(signal.SIGINT, self.stop)
         how = "lockstep" if lockstep else f"speedup {self.speedup:g}"
-        log.info("sysid %d: up on %s, %s", self.system_id, self.link.kind, how)
+        physics = "compiled batch" if NATIVE else "Python"
+        log.info("sysid %d: up on %s, %s, physics %g Hz (%s)", self.system_id, self.link.kind,
+                 how, self.autopilot.sim.physics_rate_hz, physics)  # fmt: skip
         try:
             if lockstep is None:
                 self._run_free()

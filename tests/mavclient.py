@@ -77,8 +77,11 @@ class SitlProcess:
         ``cwd``: the tree whose ``sitl`` runs (a benchmark's baseline checkout)."""
         # a port of our choosing is bound here and handed down, so that no other test takes
         # it first (not to another tree's sitl, which may not adopt it)
-        sock = None if port or cwd != ROOT else bound_udp_sockets(1)[0]
+        sock = None if port else bound_udp_sockets(1)[0]
         self.port = port or sock.getsockname()[1]
+        if sock is not None and cwd != ROOT:  # another tree binds the port itself, once free
+            sock.close()
+            sock = None
         self.params = tmp / f"params-{sysid}.json"
         self.log = tmp / f"sitl-{sysid}.log"
         self.sysid = sysid

@@ -1,7 +1,8 @@
 """Lockstep (issue 10 items 1-3): ``plumefleet run --lockstep --speedup max`` with real sitl
 processes, MAVLink on 127.0.0.1 and the clock over zenoh. Two runs with one seed give the
 same samples.csv byte for byte and the same summary.json but for its wall-clock figures, the
-second with every round a single step (no merged rounds: merging must change nothing); a bus
+second with every round a single step and the vehicles' physics in Python alone
+(PLUMEFLEET_NATIVE=0: neither merged rounds nor the compiled batch may change a bit); a bus
 subscriber sees every vehicle answer every round at exactly the round's end; a vehicle
 killed in flight leaves the barrier and is judged lost in sim time."""
 
@@ -41,7 +42,7 @@ final_action = "{final_action}"
 """
 ITERATION = re.compile(r"iteration +(\d+)/\d+")
 # summary.json keys that measure wall time and so differ between two identical runs
-WALL_KEYS = {"wall_time_s", "sim_wall_ratio"}
+WALL_KEYS = {"wall_time_s", "sim_wall_ratio", "heartbeat_gap_max_wall_s"}
 CLOCK_WALL_KEYS = {"round_wall_ms"}
 CLOCK_SCHEDULE_KEYS = {"rounds"}  # grants: fewer when steps merge, the steps are the same
 # ``plumefleet ARGS`` with every lockstep round one step (gcs/link/lockstep.py MERGE_MAX_S)
@@ -56,10 +57,11 @@ def _scenario(tmp_path, iterations: int, final_action: str = "land", min_iterati
     return path
 
 
-def _run_args(scenario, out, bus: str | None = None) -> list[str]:
-    """``run --lockstep --speedup max`` of three drones on ``bus`` (default: a free port)."""
+def _run_args(scenario, out, bus: str | None = None, speedup: str = "max") -> list[str]:
+    """``run --lockstep --speedup SPEEDUP`` of three drones on ``bus`` (default: a free
+    port)."""
     bus = bus or f"tcp/127.0.0.1:{free_tcp_port()}"
-    return ["run", "--lockstep", "--speedup", "max", "--drones", "3", "--seed", "7",
+    return ["run", "--lockstep", "--speedup", speedup, "--drones", "3", "--seed", "7",
             "--scenario", str(scenario), "--rerun", "off", "--zenoh", bus,
             "--out", str(out)]  # fmt: skip
 
@@ -107,8 +109,9 @@ def _comparable(summary: dict) -> dict:
     out["clock"] = {k: v for k, v in summary["clock"].items()
                     if k not in CLOCK_WALL_KEYS | CLOCK_SCHEDULE_KEYS}  # fmt: skip
     out["vehicles"] = {
-        sysid: {**v, "clock": {k: x for k, x in v["clock"].items()
-                               if k not in VEHICLE_CLOCK_WALL_KEYS}}
+        sysid: {**{k: x for k, x in v.items() if k not in WALL_KEYS},
+                "clock": {k: x for k, x in v["clock"].items()
+                          if k not in VEHICLE_CLOCK_WALL_KEYS}}
         for sysid, v in summary["vehicles"].items()
     }  # fmt: skip
     return out
@@ -129,8 +132,9 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
     finally:
         stop_process(run)
     single = SINGLE_STEPS + f"sys.exit(c.main({_run_args(scenario, tmp_path / 'b')!r}))"
+    python_only = {**os.environ, "PLUMEFLEET_NATIVE": "0"}  # no compiled batch (sitl/_flight.c)
     second = subprocess.run([sys.executable, "-c", single], cwd=ROOT, capture_output=True,
-                            text=True, timeout=400)  # fmt: skip
+                            text=True, timeout=400, env=python_only)  # fmt: skip
     assert run.returncode in (0, 1), err[-2000:]
     assert second.returncode == run.returncode, second.stderr[-2000:]
     a = json.loads((tmp_path / "a" / "summary.json").read_text())
@@ -139,6 +143,9 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
     assert a["iterations"] == 8 or a["converged"]
     samples = (tmp_path / "a" / "samples.csv").read_bytes()
     assert samples.count(b"\n") > 100  # three drones' readings over the search
+    for run_dir, physics in (("a", "(compiled batch)"), ("b", "(Python)")):
+        log = (tmp_path / run_dir / "logs" / "sitl-1.log").read_text()
+        assert physics in log.splitlines()[0], log[:300]
     assert samples == (tmp_path / "b" / "samples.csv").read_bytes()
     assert _comparable(a) == _comparable(b)
     assert a["wall_time_s"] > 0 and a["sim_wall_ratio"] > 0  # measured, not assumed
@@ -174,12 +181,14 @@ def test_two_lockstep_runs_repeat_exactly_and_no_vehicle_runs_ahead(tmp_path):
 
 
 def test_a_vehicle_killed_in_lockstep_leaves_the_barrier_and_is_lost_in_sim_time(tmp_path):
-    # long enough that the kill (after the launcher's start-up watch) comes mid-search
+    # long enough that the kill (after the launcher's start-up watch) comes mid-search: paced
+    # at 10x, so a fast machine does not finish the search before the watch ends
     scenario = _scenario(tmp_path, iterations=100, final_action="hold", min_iterations=100)
     out = tmp_path / "out"
     bus = f"tcp/127.0.0.1:{free_tcp_port()}"
-    run = subprocess.Popen([sys.executable, "-m", "gcs.cli", *_run_args(scenario, out, bus)],
-                           cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    args = _run_args(scenario, out, bus, speedup="10")
+    run = subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT,
+                           stderr=subprocess.PIPE, text=True)  # fmt: skip
     # a vehicle that exits within the launcher's start-up watch (from about when the mission
     # starts connecting) is a launch failure, not a loss: kill it after that
     watch_end = math.inf

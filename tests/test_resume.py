@@ -37,6 +37,7 @@ ITERATION = re.compile(r"^iteration +(\d+)/")
 LAND = 9  # ArduCopter's LAND
 FENCE_RADIUS_M, FENCE_ALT_MAX_M = 300.0, 120.0  # the vehicle's defaults (sitl parameters)
 FS_GCS_TIMEOUT_S = 15.0  # sim s: 3 wall s at SPEEDUP
+PSO_PERIOD_S = 1.0  # [pso] period_s, the scenario's default
 
 
 class Stderr:
@@ -218,11 +219,14 @@ def test_a_killed_gcs_leaves_every_drone_landed_and_its_outputs_readable(killed_
         assert "GCS failsafe" in s.log.read_text()
     cp = r["killed"]["checkpoint"]
     assert cp["iteration"] in (2, 3, 4), cp["iteration"]  # written after each iteration
-    # samples.csv: whole rows only, at most one iteration beyond what the checkpoint knows
+    # samples.csv: whole rows only, every row the checkpoint knows, and beyond them at most
+    # the readings of one more iteration (taken within a PSO period of the checkpoint; a row
+    # count bound from the average rows per iteration failed once on a loaded machine)
     rows = r["killed"]["samples"]
     known = sum(p["samples"] for p in cp["particles"])
-    per_iteration = known / cp["iteration"]
-    assert known <= len(rows) <= known + 2 * per_iteration + 10, (known, len(rows))
+    assert len(rows) >= known and all(len(row) == 6 for row in rows), (known, len(rows))
+    latest = max(float(row[0]) for row in rows)
+    assert latest <= cp["sim_time_s"] + PSO_PERIOD_S + 0.5, (latest, cp["sim_time_s"])
     for row in rows:  # every drone stays inside its fence while searching
         assert math.hypot(float(row[2]), float(row[3])) < FENCE_RADIUS_M
     drift = max(v["drift"] for v in r["failsafe"].values())

@@ -1,6 +1,10 @@
 """Failing gas sensors (issue 11 item 6): drones whose sensor is stuck, reports NaN, negative
 values or nothing are left out of the fitness, named in the event log and summary.json, and fly on
-safely in the swarm while the others find the maximum. Real sitl processes on 127.0.0.1."""
+safely in the swarm while the others find the maximum. Real sitl processes on 127.0.0.1, in
+lockstep (the clock over a zenoh bus the ground station hosts): the outcome is the same run
+after run, whatever else the machine is doing. (Free-running at 5x, a CI run on the loaded
+machine once saw every vehicle's heartbeats stop for 2.8 wall s at once, after which the
+swarm converged 1 m off and two drones came within 0.3 m.)"""
 
 import csv
 import json
@@ -11,7 +15,8 @@ import sys
 import pytest
 from mavclient import ROOT, SitlProcess, spawn_args, stop_process
 
-SPEEDUP = "5"
+from gcs.launcher import free_tcp_port
+
 SIX_DRONES = """
 [fleet]
 start_ned = [[1.0, 20.0, -25.0], [1.0, -15.0, -12.0], [1.0, 30.0, -40.0], [1.0, -30.0, -30.0],
@@ -40,18 +45,19 @@ def test_failing_sensors_are_left_out_and_fly_on(tmp_path, case):
     scenario.write_text(SIX_DRONES)
     sitls = []
     gcs = None
+    bus = f"tcp/127.0.0.1:{free_tcp_port()}"
     try:
         for i, spawn in enumerate(spawn_args(scenario, 6)):
             sysid = i + 1
             if sysid in faults:
                 (tmp_path / f"params-{sysid}.json").write_text(json.dumps(faults[sysid]))
-            sitls.append(SitlProcess(tmp_path, sysid=sysid, speedup=float(SPEEDUP),
-                                     extra=["--scenario", str(scenario), spawn]))  # fmt: skip
+            sitls.append(SitlProcess(tmp_path, sysid=sysid, extra=[
+                "--scenario", str(scenario), spawn, "--lockstep", "--zenoh", bus]))  # fmt: skip
         urls = [a for s in sitls for a in ("--vehicle", f"udpout:127.0.0.1:{s.port}")]
         gcs = subprocess.Popen(
             [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--scenario", str(scenario),
-             "--sensor", "vehicle", "--speedup", SPEEDUP, "--out", str(tmp_path / "out"),
-             "--rerun", "off", "--zenoh", "off"],
+             "--sensor", "vehicle", "--lockstep", "--speedup", "max",
+             "--out", str(tmp_path / "out"), "--rerun", "off", "--zenoh", bus],
             cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
         _, err = gcs.communicate(timeout=150)
     finally:

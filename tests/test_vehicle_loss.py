@@ -126,6 +126,7 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
             s.close()
         lines.drain()  # a busy machine can starve a vehicle out of the swarm before the kill
         lines.until(*(f"vehicle {i} lost" for i in {5, 6} - lines.out), timeout_s=120)
+        restart_wall = time.monotonic()
         restarted = sitl(5, port=sitls[4].port)  # the same vehicle again, on the ground
         lines.until("vehicle 5 is back in", timeout_s=120)
         lines.until("vehicle 5 re-armed", timeout_s=120)
@@ -158,6 +159,12 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
     print("lost after the kill (sim s):", [round(d, 2) for d in delays])
     assert not vehicles["6"]["rejoined_at_s"] and vehicles["6"]["in_swarm"] is False, vehicles["6"]
     assert vehicles["5"]["in_swarm"] is True, vehicles["5"]
+    # the outage is the longest heartbeat gap: from the last heartbeat before the kill to the
+    # first of the restarted vehicle (the GCS's wall clock is this one's CLOCK_MONOTONIC)
+    gaps = {sysid: v["heartbeat_gap_max_wall_s"] for sysid, v in vehicles.items()}
+    assert gaps["5"] >= restart_wall - kill_wall - 0.001, (gaps, restart_wall - kill_wall)
+    assert summary["heartbeat_gap_max_wall_s"] == max(gaps.values()) == gaps["5"], gaps
+    assert all(0.0 < gaps[sysid] < gaps["5"] for sysid in ("1", "2", "3", "4")), gaps
     assert vehicles["5"]["armed"] is False and vehicles["5"]["final_mode"] == "LAND", vehicles["5"]
     for sysid in ("1", "2", "3", "4"):
         assert vehicles[sysid]["final_mode"] == "LAND" and not vehicles[sysid]["armed"]

@@ -117,6 +117,9 @@ class VehicleState:
     concentration_t: float = 0.0
     origin_geodetic: tuple[float, float, float] | None = None
     heartbeat_wall: float = -math.inf
+    # the longest time between two heartbeats, in the link timeouts' base (wall s; sim s in
+    # lockstep)
+    heartbeat_gap_max_wall_s: float = 0.0
 
 
 class VehicleLink:
@@ -192,7 +195,11 @@ class VehicleLink:
             st.autopilot = msg.autopilot
             st.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             st.system_status = msg.system_status
-            st.heartbeat_wall = self.clock.wall()
+            now = self.clock.wall()
+            if math.isfinite(st.heartbeat_wall):
+                st.heartbeat_gap_max_wall_s = max(st.heartbeat_gap_max_wall_s,
+                                                  now - st.heartbeat_wall)  # fmt: skip
+            st.heartbeat_wall = now
         elif kind == "LOCAL_POSITION_NED":
             t = msg.time_boot_ms / 1000.0
             local, velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)

@@ -263,20 +263,20 @@ class Autopilot:
 
     def advance(self, steps: int) -> None:
         """``steps`` physics steps, exactly as that many :meth:`step` calls (the mode logic
-        and checks every ``MODE_TICK_S`` of sim time), with the per-step lookups hoisted out
-        of the loop: a vehicle advances in batches between two looks at its link."""
+        and checks every ``MODE_TICK_S`` of sim time): the steps between two ticks go to
+        :meth:`Simulation.advance` as one batch (compiled, sitl/_flight.c, where it can)."""
         sim = self.sim
         plant = sim.plant
-        sim_step = sim.step
         idle_speed = sim.params.rotor_speed_min_armed
-        for _ in range(steps):
+        while steps > 0:
             if plant.time_s >= self._next_tick_s - 1e-9:
                 self._next_tick_s = plant.time_s + MODE_TICK_S
                 self._tick()
+            until_s = self._next_tick_s - 1e-9  # the steps up to the next tick, in one batch
             if self.armed:
-                sim_step(self._setpoint, idle_speed)
+                steps -= sim.advance(steps, self._setpoint, idle_speed, until_s)
             else:
-                sim_step(None, 0.0)
+                steps -= sim.advance(steps, None, 0.0, until_s)
 
     def _set_home(self) -> None:
         self.home_ned = self.position_ned

@@ -9,6 +9,7 @@ corrected. See :mod:`sitl.control.synergetic` for the re-derived inner law and
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from sitl.control.gains import ControllerGains
@@ -142,6 +143,41 @@ class FlightController:
         self._integral_ne = [0.0, 0.0]
         self._saturated = False
         self._initialised = True
+
+    def kernel_constants(self) -> tuple[float, ...]:
+        """Every setting :meth:`update` reads, in the order of sitl/_flight.c's ``SP_CTRL_DT``
+        onward: the period, the PD gains and limits, the tilt limits, the channels' lambda, k
+        and eta, and each shaper's speed limits, acceleration and gain (z, roll, pitch, yaw)."""
+        g = self._gains
+        channels = (self._z, self._phi, self._theta, self._psi)
+        shapers = (self._z_ref, self._roll_ref, self._pitch_ref, self._yaw_ref)
+        return (
+            1.0 / g.rate_hz, g.kp, g.kd, g.ki, g.i_accel_max, g.speed_xy_max,
+            self._tan_tilt_max, self._tilt_cos_floor,
+            *(c.lam for c in channels), *(c.k for c in channels), *(c.eta for c in channels),
+            *(x for s in shapers for x in (s.speed_pos_max, s.speed_neg_max, s.accel_max, s.gain)),
+        )  # fmt: skip
+
+    def state_vector(self) -> tuple[float, ...]:
+        """The controller's state as sitl/_flight.c holds it (``ST_SHAPER`` to
+        ``ST_INITIALISED``): each shaper's position, speed and acceleration, the channels'
+        gamma, then psi, the north and east integrals, saturated and initialised (as 0 or 1)."""
+        channels = (self._z, self._phi, self._theta, self._psi)
+        shapers = (self._z_ref, self._roll_ref, self._pitch_ref, self._yaw_ref)
+        return (
+            *(x for s in shapers for x in (s.position, s.speed, s.accel)),
+            *(c.gamma for c in channels), *(c.psi for c in channels), *self._integral_ne,
+            float(self._saturated), float(self._initialised),
+        )  # fmt: skip
+
+    def load_state_vector(self, v: Sequence[float]) -> None:
+        """Take back a state written by sitl/_flight.c (the layout of :meth:`state_vector`)."""
+        for i, s in enumerate((self._z_ref, self._roll_ref, self._pitch_ref, self._yaw_ref)):
+            s.position, s.speed, s.accel = v[3 * i], v[3 * i + 1], v[3 * i + 2]
+        for i, c in enumerate((self._z, self._phi, self._theta, self._psi)):
+            c.gamma, c.psi = v[12 + i], v[16 + i]
+        self._integral_ne = [v[20], v[21]]
+        self._saturated, self._initialised = v[22] != 0.0, v[23] != 0.0
 
     def update(
         self, state: tuple[float, ...], setpoint: Setpoint, landed: bool = False
