@@ -214,16 +214,16 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         return estimate
 
     async def _watch_gas(self) -> None:
-        """--sensor vehicle: after GAS_TIMEOUT_SIM_S, name each vehicle that sent no gas
-        reading; abort the mission when none did."""
+        """--sensor vehicle: after GAS_TIMEOUT_SIM_S, name each vehicle of the mission that
+        sent no gas reading, in the swarm or out of it for now (a stock vehicle still waiting
+        for its position estimate has left the swarm for a while); abort when none did."""
         await self.clock.sleep(GAS_TIMEOUT_SIM_S)
         name = self.fleet.gas_name
-        active = self._active()
-        silent = [p.vehicle.sysid for p in active if p.vehicle.gas_readings == 0]
+        silent = [p.vehicle.sysid for p in self.particles if p.vehicle.gas_readings == 0]
         for sysid in silent:
             self.event(f"vehicle {sysid}: no NAMED_VALUE_FLOAT {name!r} within "
                        f"{GAS_TIMEOUT_SIM_S:.0f} sim s; it flies without gas readings")  # fmt: skip
-        if active and len(silent) == len(active):
+        if len(silent) == len(self.particles):
             self.abort(f"no vehicle sent a NAMED_VALUE_FLOAT named {name!r} within "
                        f"{GAS_TIMEOUT_SIM_S:.0f} sim s; for vehicles without a gas sensor use "
                        "--sensor model (or --gas-name for the name they send)")  # fmt: skip
