@@ -2,6 +2,7 @@
 models (the analytic plume, a PD-flown double integrator, synthetic samples)."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -185,6 +186,34 @@ def test_separation_is_recorded_from_fresh_positions_only():
     heard(3, 10.0, 2.0)  # heard again: counted
     record.record(particles)
     assert record.min_separation == pytest.approx(2.0)
+
+
+def test_a_search_loop_woken_periods_late_does_not_replay_the_missed_iterations():
+    """Replayed back to back, missed periods would see no reading yet count towards the stall
+    rule (a free-running search on a starved ground station ended early, 1 m off)."""
+    from gcs.link.clock import LockstepClock
+    from gcs.search.search_loop import SearchLoop
+
+    class Loop:  # the parts of a Mission that SearchLoop._next_iteration_s reads
+        def __init__(self) -> None:
+            self.scenario = SimpleNamespace(pso=PsoSection(period_s=0.5))
+            self.clock = LockstepClock()
+            self.events: list[str] = []
+
+        def event(self, text: str) -> None:
+            self.events.append(text)
+
+    loop = Loop()
+    loop.clock.set_time(10.2)  # due at 10.0, woke 0.2 s late: the next one is due on time
+    assert SearchLoop._next_iteration_s(loop, 10.0) == 10.5
+    assert loop.events == []
+    loop.clock.set_time(10.5)  # exactly on time
+    assert SearchLoop._next_iteration_s(loop, 10.5) == 11.0
+    loop.clock.set_time(12.3)  # due at 11.0, woke 1.3 s late: 11.5 and 12.0 are not replayed
+    assert SearchLoop._next_iteration_s(loop, 11.0) == 12.5
+    assert loop.events == [
+        "search loop 1.3 sim s late: 2 planner period(s) folded into this iteration"
+    ]
 
 
 def test_guard_off_leaves_targets_alone():

@@ -11,6 +11,8 @@ sends the targets at ``guard_rate_hz`` and the links are judged (gcs/link/link_l
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from gcs.link.members import Particle
@@ -63,7 +65,7 @@ class SearchLoop:
                 late_s = await self.clock.sleep(min(guard_dt, next_iteration - self.clock.now()))
                 self.tick_late_s.append(late_s)
                 await self._check_links(late_s)
-            next_iteration += s.pso.period_s
+            next_iteration = self._next_iteration_s(next_iteration)
             self.iteration += 1
             pos = self.fleet.positions(sysids)
             active = np.array([p.active for p in self.particles])
@@ -127,6 +129,20 @@ class SearchLoop:
                 self.transition("converged")
                 return
         self.event(f"no convergence within {s.pso.max_iterations} iterations")
+
+    def _next_iteration_s(self, due_s: float) -> float:
+        """When the iteration after the one due at ``due_s`` is due: one ``period_s`` on, or,
+        when the loop woke later than that (a starved ground station, free-running), the
+        first period boundary still ahead. Missed periods are not replayed: back to back they
+        would see no new reading, yet count towards the stall rule and end a search early."""
+        period = self.scenario.pso.period_s
+        late_s = self.clock.now() - due_s
+        if late_s < period:
+            return due_s + period
+        missed = math.floor(late_s / period)
+        self.event(f"search loop {late_s:.1f} sim s late: {missed} planner period(s) folded "
+                   "into this iteration")  # fmt: skip
+        return due_s + (missed + 1) * period
 
     def _judge_sensors(self) -> None:
         """--sensor vehicle: judge this period's raw readings (gcs/search/sensor_health.py); a newly
