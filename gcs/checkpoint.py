@@ -36,12 +36,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gcs.disk_worker import Disk, InlineDisk
 from gcs.link.clock import MissionClock
 from gcs.link.vehicle_link import GasSample
 from protocol.scenario import Scenario, ScenarioError, parse_scenario, scenario_to_dict
 
 if TYPE_CHECKING:
     from gcs.mission import Mission
+    from gcs.outputs import SamplesWriter
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -114,15 +116,21 @@ def capture(mission: Mission) -> dict[str, Any]:
 
 
 class CheckpointWriter:
-    """Writes ``path`` atomically (temporary file, fsync, rename, fsync of the directory).
-    The first failure (a full disk) is given to ``on_error`` once as ``checkpoint.json:
-    REASON; later checkpoints are not written`` and kept in :attr:`error`; the mission flies
-    on and the last checkpoint written stays as it was."""
+    """Writes ``path`` atomically (temporary file, fsync, rename, fsync of the directory) on
+    ``disk`` (gcs/disk_worker.py; default: at once), after the samples.csv flushes handed to
+    it before. The first failure (a full disk) is given to ``on_error`` once (on the disk's
+    thread) as ``checkpoint.json: REASON; later checkpoints are not written`` and kept in
+    :attr:`error`; the mission flies on and the last checkpoint written stays as it was."""
 
-    def __init__(self, path: Path, on_error: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        on_error: Callable[[str], None] | None = None,
+        disk: Disk | None = None,
+    ) -> None:
         self.path = path
         self.error: str | None = None
-        self.written = 0
+        self.disk = disk or InlineDisk()
         self._on_error = on_error
 
     def discard(self) -> None:
@@ -135,12 +143,23 @@ class CheckpointWriter:
         of iterations), so there is nothing left to resume."""
         if self.error is not None:
             return
-        tmp = self.path.with_name(self.path.name + ".tmp")
         data = capture(mission)
         data["finished"] = finished
+        text = json.dumps(data)  # here: the mission's state moves on while the disk works
+        samples = mission.samples_writer
+        self.disk.submit(lambda: self._write(text, data["samples_bytes"], samples))
+
+    def _write(self, text: str, samples_bytes: int, samples: SamplesWriter | None) -> None:
+        if self.error is not None:
+            return
+        if samples is not None and samples.durable_bytes < samples_bytes:  # its flush failed
+            data = json.loads(text)
+            data["samples_bytes"] = samples.durable_bytes  # only the rows that are there
+            text = json.dumps(data)
+        tmp = self.path.with_name(self.path.name + ".tmp")
         try:
             with tmp.open("w", encoding="utf-8") as f:
-                json.dump(data, f)
+                f.write(text)
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.path)
@@ -153,7 +172,6 @@ class CheckpointWriter:
             if self._on_error is not None:
                 self._on_error(self.error)
             return
-        self.written += 1
 
 
 def _fsync_dir(path: Path) -> None:

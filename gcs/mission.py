@@ -22,6 +22,7 @@ gcs/summary.py.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import math
 import time
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from gcs.checkpoint import CHECKPOINT_NAME, Checkpoint, CheckpointError, CheckpointWriter
+from gcs.disk_worker import DiskWorker
 from gcs.link.clock import MissionClock
 from gcs.link.fleet import Fleet
 from gcs.link.landing import Landing
@@ -120,7 +122,10 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         self.resume = resume  # --resume: the checkpoint the search goes on from
         self.resumed_from: int | None = None  # the iteration it was written after
         self.fit_excluded_rows: list[list[int]] = []  # samples.csv rows [first, end) not fitted
-        self.checkpoints = CheckpointWriter(out_dir / CHECKPOINT_NAME, on_error=self.event)
+        self.disk = DiskWorker()  # samples.csv and checkpoint.json writes, off the loop
+        self._loop: asyncio.AbstractEventLoop | None = None  # run()'s, for the disk's reports
+        self.checkpoints = CheckpointWriter(out_dir / CHECKPOINT_NAME, on_error=self._disk_event,
+                                            disk=self.disk)  # fmt: skip
 
     def emit(self, kind: str, payload: dict[str, Any]) -> None:
         for listener in self.listeners:
@@ -133,6 +138,21 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         log.info(text)
         self.progress.event(text)
         self.emit("event", {"t": self.clock.now(), "text": text})
+
+    def after_disk(self, fn: Callable[[], None]) -> None:
+        """Call ``fn`` on the mission's loop once every write handed to the disk so far is
+        done (a progress line printed only when what it reports is on the disk)."""
+        self.disk.submit(lambda: self._on_loop(fn))
+
+    def _on_loop(self, fn: Callable[[], None]) -> None:
+        if self._loop is None:
+            fn()
+        else:
+            self._loop.call_soon_threadsafe(fn)
+
+    def _disk_event(self, text: str) -> None:
+        """:meth:`event` for a report from the disk's thread: run on the mission's loop."""
+        self._on_loop(functools.partial(self.event, text))
 
     def transition(self, status: str) -> None:
         self.status = status
@@ -149,11 +169,13 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
     async def run(self) -> dict[str, Any]:
         """Fly the whole mission; returns the summary (also written to summary.json)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._loop = asyncio.get_running_loop()
         append_at = self.resume.samples_bytes if self.resume is not None else None
         if self.resume is None:
             self.checkpoints.discard()
-        self.samples_writer = SamplesWriter(self.out_dir / "samples.csv", on_error=self.event,
-                                            append_at=append_at)  # fmt: skip
+        self.samples_writer = SamplesWriter(self.out_dir / "samples.csv",
+                                            on_error=self._disk_event, append_at=append_at,
+                                            disk=self.disk)  # fmt: skip
         helpers = []
         if self.listeners:
             self.emit("scenario", {"source": self.scenario.source,
@@ -176,6 +198,8 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
                 task.cancel()
             self.samples_writer.flush()
             self.samples_writer.close()
+            self.disk.close()  # every row and checkpoint handed over is on the disk
+            await asyncio.sleep(0)  # and a failure the disk reported is an event
         if self.failure is not None:
             estimate = await self._estimate_or_none()
         summary = mission_summary(self, estimate)

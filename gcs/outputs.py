@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
+from gcs.disk_worker import Disk, InlineDisk
 from gcs.link.vehicle_link import GasSample
 
 __all__ = [
@@ -64,14 +65,15 @@ def check_out_dir(path: Path) -> None:
 class SamplesWriter:
     """``samples.csv``: t, sysid, n, e, d, concentration (sim s, mission NED m, Q's unit).
 
-    Rows wait in memory until :meth:`flush` (once per PSO iteration) writes and fsyncs them
-    together, so a killed ground station loses at most one iteration's rows and the file
-    holds only whole rows. The first failed open, write or fsync (a full disk) cuts the file
-    back to its last whole flush and is given to ``on_error`` once as ``samples.csv: REASON;
-    later samples are not written`` (also kept in :attr:`error`); after that the writer only
-    counts. ``append_at`` (a resumed mission, gcs/checkpoint.py): keep the file's first
-    ``append_at`` bytes (the header and the rows its checkpoint knows), cut what follows and
-    append after them."""
+    Rows wait in memory until :meth:`flush` (once per PSO iteration) hands them to ``disk``
+    (gcs/disk_worker.py; default: written at once), which writes and fsyncs them together,
+    so a killed ground station loses at most the rows not yet written and the file holds
+    only whole rows. The first failed open, write or fsync (a full disk) cuts the file back
+    to its last whole flush and is given to ``on_error`` once (on the disk's thread) as
+    ``samples.csv: REASON; later samples are not written`` (also kept in :attr:`error`);
+    after that the writer only counts. ``append_at`` (a resumed mission, gcs/checkpoint.py):
+    keep the file's first ``append_at`` bytes (the header and the rows its checkpoint knows),
+    cut what follows and append after them."""
 
     COLUMNS = ("t", "sysid", "n", "e", "d", "concentration")
 
@@ -80,20 +82,23 @@ class SamplesWriter:
         path: Path,
         on_error: Callable[[str], None] | None = None,
         append_at: int | None = None,
+        disk: Disk | None = None,
     ) -> None:
         self.path = path
+        self._disk = disk or InlineDisk()
         self.rows = 0
         self.error: str | None = None
         self._on_error = on_error
         self._pending = io.StringIO(newline="")
         self._writer = csv.writer(self._pending)
-        self._size = 0  # bytes on the disk after the last flush that worked
+        self._size = 0  # bytes on the disk after the last flush that worked (disk's thread)
+        self._queued = 0  # bytes the file holds once every flush handed over is written
         self._fd: int | None = None
         try:
             if append_at is None:
                 self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
             else:
-                self._size = append_at  # also what a failure below cuts back to
+                self._size = self._queued = append_at  # also what a failure cuts back to
                 self._fd = os.open(path, os.O_WRONLY)
                 os.ftruncate(self._fd, append_at)
                 os.lseek(self._fd, append_at, os.SEEK_SET)
@@ -105,7 +110,14 @@ class SamplesWriter:
 
     @property
     def bytes_written(self) -> int:
-        """The file's size after the last flush that worked (bytes)."""
+        """The file's size once the flushes handed over so far are written (bytes); after a
+        failure, its size after the last flush that worked."""
+        return self._size if self.error is not None else self._queued
+
+    @property
+    def durable_bytes(self) -> int:
+        """The file's size after the last flush written and fsynced (bytes; read it on the
+        disk's thread, or after :meth:`gcs.disk_worker.DiskWorker.drain`)."""
         return self._size
 
     def write(self, sysid: int, samples: list[GasSample]) -> None:
@@ -120,11 +132,18 @@ class SamplesWriter:
             )
 
     def flush(self) -> None:
-        """Write every queued row and fsync; on failure see the class docstring."""
+        """Hand every queued row to the disk, to be written and fsynced together; on
+        failure see the class docstring."""
         data = self._pending.getvalue().encode()
         self._pending.seek(0)
         self._pending.truncate()
         if self._fd is None or not data:
+            return
+        self._queued += len(data)
+        self._disk.submit(lambda: self._write(data))
+
+    def _write(self, data: bytes) -> None:
+        if self._fd is None:  # an earlier write failed
             return
         try:
             view = memoryview(data)
@@ -137,6 +156,10 @@ class SamplesWriter:
         self._size += len(data)
 
     def close(self) -> None:
+        """Close the file once what was handed over is written."""
+        self._disk.submit(self._close)
+
+    def _close(self) -> None:
         if self._fd is not None:
             with contextlib.suppress(OSError):
                 os.close(self._fd)
@@ -147,7 +170,7 @@ class SamplesWriter:
         if self._fd is not None:
             with contextlib.suppress(OSError):
                 os.ftruncate(self._fd, self._size)  # no half row at the end
-            self.close()
+            self._close()
         if self._on_error is not None:
             self._on_error(self.error)
 

@@ -8,6 +8,7 @@ machine allows one) a read-only bind mount and a 20 KiB tmpfs that really fills 
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import json
 import os
@@ -16,11 +17,13 @@ import shlex
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from mavclient import ROOT, TWO_DRONES, free_udp_port, pids_with_args, stop_process
 
+from gcs.disk_worker import DiskWorker
 from gcs.launcher import free_tcp_port
 from gcs.link.vehicle_link import GasSample
 from gcs.outputs import OutputError, SamplesWriter, write_summary
@@ -171,6 +174,46 @@ def test_write_summary_on_a_full_disk_raises_and_keeps_the_old_file(tmp_path):
         write_summary(path, {"new": True})
     assert json.loads(path.read_text()) == {"old": True}
     assert not os.path.lexists(tmp_path / "summary.json.tmp")
+
+
+def test_a_disk_that_takes_seconds_to_fsync_does_not_stall_the_event_loop(tmp_path, monkeypatch):
+    """Every fsync takes 2 s (a disk other programs keep busy): on the DiskWorker's thread the
+    event loop runs on meanwhile (on the loop, a loaded CI run once sent no GCS heartbeat for
+    3.8 s and a vehicle landed by its GCS failsafe), and once drained the file holds the
+    header and the rows in the order handed over."""
+    real_fsync = os.fsync
+
+    def slow_fsync(fd: int) -> None:
+        time.sleep(2.0)
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", slow_fsync)
+    disk = DiskWorker()
+    writer = SamplesWriter(tmp_path / "samples.csv", disk=disk)  # the header: one slow write
+
+    async def fly() -> tuple[int, int, int]:
+        for t in (0.5, 0.7):
+            writer.write(1, [GasSample(t, (1.0, 2.0, -3.0), 0.25)])
+            writer.flush()  # handed over: returns at once
+        sizes = writer.durable_bytes, writer.bytes_written
+        drained = asyncio.get_running_loop().run_in_executor(None, disk.drain)
+        ticks = 0
+        while not drained.done():  # the loop's own work while the disk takes ~6 s
+            await asyncio.sleep(0.01)
+            ticks += 1
+        return ticks, *sizes
+
+    ticks, durable_before, queued_before = asyncio.run(fly())
+    writer.close()
+    disk.close()
+    assert ticks >= 20, ticks  # the inline writer blocked the loop for every fsync: ~1 tick
+    size = (tmp_path / "samples.csv").stat().st_size
+    text = (tmp_path / "samples.csv").read_text()
+    assert durable_before < queued_before == size
+    assert text.splitlines() == ["t,sysid,n,e,d,concentration",
+                                 "0.500,1,1.0000,2.0000,-3.0000,0.25",
+                                 "0.700,1,1.0000,2.0000,-3.0000,0.25"]  # fmt: skip
+    assert writer.durable_bytes == writer.bytes_written == size
 
 
 def test_samples_writer_reports_once_and_counts_on(tmp_path):

@@ -11,6 +11,7 @@ sends the targets at ``guard_rate_hz`` and the links are judged (gcs/link/link_l
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -115,8 +116,6 @@ class SearchLoop:
             act = pos[active]
             spread = float(np.max(np.linalg.norm(act - self.swarm.estimate, axis=1)))
             self.history.append(gbest_val)
-            self.progress.iteration(self.iteration, gbest_val, spread, self.min_separation,
-                                    int(active.sum()), self.clock.now())  # fmt: skip
             self.emit("iteration", {
                 "iteration": self.iteration, "t": self.clock.now(),
                 "gbest_position_ned": [float(x) for x in gbest_pos],
@@ -124,6 +123,9 @@ class SearchLoop:
                 "min_separation_m": self.min_separation, "status": self.status,
             })  # fmt: skip
             self.checkpoints.save(self)
+            self.after_disk(functools.partial(  # the line says: this iteration is on the disk
+                self.progress.iteration, self.iteration, gbest_val, spread, self.min_separation,
+                int(active.sum()), self.clock.now()))  # fmt: skip
             if self._converged(spread, int(active.sum())):
                 self.converged = True
                 self.transition("converged")
