@@ -42,6 +42,7 @@ from gcs.link.members import MissionFailed, Particle
 from gcs.link.take_back import TakeBack
 from gcs.link.takeoff import TakeOff
 from gcs.link.vehicle_link import CommandFailed, GasSample
+from gcs.loop_stall import LoopStallMeter
 from gcs.outputs import OutputError, ProgressDisplay, SamplesWriter, write_summary
 from gcs.planners import Planner
 from gcs.search.search_loop import SearchLoop
@@ -123,6 +124,7 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         self.resumed_from: int | None = None  # the iteration it was written after
         self.fit_excluded_rows: list[list[int]] = []  # samples.csv rows [first, end) not fitted
         self.disk = DiskWorker()  # samples.csv and checkpoint.json writes, off the loop
+        self.loop_stalls = LoopStallMeter()  # how long the loop was held (summary.json)
         self._loop: asyncio.AbstractEventLoop | None = None  # run()'s, for the disk's reports
         self.checkpoints = CheckpointWriter(out_dir / CHECKPOINT_NAME, on_error=self._disk_event,
                                             disk=self.disk)  # fmt: skip
@@ -176,7 +178,7 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         self.samples_writer = SamplesWriter(self.out_dir / "samples.csv",
                                             on_error=self._disk_event, append_at=append_at,
                                             disk=self.disk)  # fmt: skip
-        helpers = []
+        helpers = [asyncio.create_task(self.loop_stalls.run())]
         if self.listeners:
             self.emit("scenario", {"source": self.scenario.source,
                                    "scenario": scenario_to_dict(self.scenario)})  # fmt: skip

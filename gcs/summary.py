@@ -45,6 +45,7 @@ def mission_summary(mission: Mission, estimate: SourceEstimate | None) -> dict[s
         "true_max_of": m.plume.truth,  # the steady field, or an unsteady one's time average
         "min_separation_m": m.min_separation if math.isfinite(m.min_separation) else None,
         "gcs_tick_late_ms": _lateness_ms(m.tick_late_s),
+        "gcs_loop_stall_max_ms": round(1000.0 * m.loop_stalls.max_s, 1),  # gcs/loop_stall.py
         # the longest wall time between two heartbeats of any vehicle (outages included)
         "heartbeat_gap_max_wall_s": round(
             max((p.vehicle.state.heartbeat_gap_max_wall_s for p in m.particles), default=0.0), 3

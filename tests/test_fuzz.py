@@ -582,5 +582,5 @@ def test_the_ground_station_counts_every_hostile_datagram_and_flies_on(tmp_path)
         f"iterations, lost {lost}; counted "
         f"{expected['malformed']} pieces of bad data, "
         f"{sum(expected['unknown_ids'].values())} unknown ids; tick lateness "
-        f"{summary['gcs_tick_late_ms']}"
+        f"{summary['gcs_tick_late_ms']}, loop stall max {summary['gcs_loop_stall_max_ms']} ms"
     )

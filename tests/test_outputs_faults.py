@@ -26,6 +26,7 @@ from mavclient import ROOT, TWO_DRONES, free_udp_port, pids_with_args, stop_proc
 from gcs.disk_worker import DiskWorker
 from gcs.launcher import free_tcp_port
 from gcs.link.vehicle_link import GasSample
+from gcs.loop_stall import PERIOD_WALL_S, LoopStallMeter
 from gcs.outputs import OutputError, SamplesWriter, write_summary
 from protocol.scenario import load_scenario
 
@@ -214,6 +215,22 @@ def test_a_disk_that_takes_seconds_to_fsync_does_not_stall_the_event_loop(tmp_pa
                                  "0.500,1,1.0000,2.0000,-3.0000,0.25",
                                  "0.700,1,1.0000,2.0000,-3.0000,0.25"]  # fmt: skip
     assert writer.durable_bytes == writer.bytes_written == size
+
+
+def test_the_loop_stall_meter_sees_a_loop_held_between_two_naps():
+    """A synchronous 0.3 s wait on the loop (what an fsync there was) shows in
+    gcs_loop_stall_max_ms, though no nap of the mission's own overran."""
+
+    async def fly() -> float:
+        meter = LoopStallMeter()
+        task = asyncio.create_task(meter.run())
+        await asyncio.sleep(0.12)  # the meter is napping
+        time.sleep(0.3)  # the loop held
+        await asyncio.sleep(0.12)
+        task.cancel()
+        return meter.max_s
+
+    assert asyncio.run(fly()) >= 0.3 - PERIOD_WALL_S - 0.01  # the hold, less the nap under way
 
 
 def test_samples_writer_reports_once_and_counts_on(tmp_path):

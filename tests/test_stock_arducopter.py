@@ -53,6 +53,7 @@ def test_gcs_flies_stock_arducopter_like_vehicles_over_tcp_and_udp(tmp_path):
     # on a quiet machine with no stall (tick p99 3.8 ms), 0.52 m off after 39 iterations
     assert summary["error_m"] <= 1.0, {k: summary.get(k) for k in (
         "error_m", "iterations", "best_position_ned", "planner_estimate_ned", "gcs_tick_late_ms",
+        "gcs_loop_stall_max_ms",
         "sim_wall_ratio", "heartbeat_gap_max_wall_s", "strangers", "link_decode")}  # fmt: skip
     assert summary["min_separation_m"] >= 0.5
     for sysid in map(str, range(1, 7)):
