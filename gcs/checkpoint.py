@@ -130,7 +130,7 @@ class CheckpointWriter:
     ) -> None:
         self.path = path
         self.error: str | None = None
-        self.disk = disk or InlineDisk()
+        self._disk = disk or InlineDisk()
         self._on_error = on_error
 
     def discard(self) -> None:
@@ -147,7 +147,7 @@ class CheckpointWriter:
         data["finished"] = finished
         text = json.dumps(data)  # here: the mission's state moves on while the disk works
         samples = mission.samples_writer
-        self.disk.submit(lambda: self._write(text, data["samples_bytes"], samples))
+        self._disk.submit(lambda: self._write(text, data["samples_bytes"], samples))
 
     def _write(self, text: str, samples_bytes: int, samples: SamplesWriter | None) -> None:
         if self.error is not None:

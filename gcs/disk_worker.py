@@ -43,12 +43,12 @@ class InlineDisk:
 
 class DiskWorker:
     """One daemon thread (started with the first job) that runs the jobs one after
-    another; :meth:`drain` waits until all submitted so far are done, :meth:`close` drains
-    and ends the thread. A job handles its own OSError (the writers report a full disk
-    once); anything else it raises is logged and the thread goes on with the next."""
+    another; :meth:`close` waits until all submitted so far are done and ends the thread. A
+    job handles its own OSError (the writers report a full disk once); anything else it
+    raises is logged and the thread goes on with the next."""
 
     def __init__(self) -> None:
-        self._jobs: queue.Queue[Job | None] = queue.Queue()
+        self._jobs: queue.SimpleQueue[Job | None] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
 
     def submit(self, job: Job) -> None:
@@ -57,13 +57,9 @@ class DiskWorker:
             self._thread.start()
         self._jobs.put(job)
 
-    def drain(self) -> None:
-        """Block until every job submitted so far has run."""
-        if self._thread is not None:
-            self._jobs.join()
-
     def close(self) -> None:
-        """Drain, then end the thread (a later :meth:`submit` starts a new one)."""
+        """Block until every job submitted so far has run, then end the thread (a later
+        :meth:`submit` starts a new one)."""
         if self._thread is None:
             return
         self._jobs.put(None)
@@ -73,11 +69,9 @@ class DiskWorker:
     def _run(self) -> None:
         while True:
             job = self._jobs.get()
+            if job is None:
+                return
             try:
-                if job is None:
-                    return
                 job()
             except Exception:  # a writer bug must not stop later writes
                 log.exception("disk worker: a write failed")
-            finally:
-                self._jobs.task_done()

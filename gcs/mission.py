@@ -147,10 +147,7 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         self.disk.submit(lambda: self._on_loop(fn))
 
     def _on_loop(self, fn: Callable[[], None]) -> None:
-        if self._loop is None:
-            fn()
-        else:
-            self._loop.call_soon_threadsafe(fn)
+        self._loop.call_soon_threadsafe(fn)  # set by run(), before anything is written
 
     def _disk_event(self, text: str) -> None:
         """:meth:`event` for a report from the disk's thread: run on the mission's loop."""

@@ -117,7 +117,7 @@ class SamplesWriter:
     @property
     def durable_bytes(self) -> int:
         """The file's size after the last flush written and fsynced (bytes; read it on the
-        disk's thread, or after :meth:`gcs.disk_worker.DiskWorker.drain`)."""
+        disk's thread, or after :meth:`gcs.disk_worker.DiskWorker.close`)."""
         return self._size
 
     def write(self, sysid: int, samples: list[GasSample]) -> None:

@@ -197,7 +197,7 @@ def test_a_disk_that_takes_seconds_to_fsync_does_not_stall_the_event_loop(tmp_pa
             writer.write(1, [GasSample(t, (1.0, 2.0, -3.0), 0.25)])
             writer.flush()  # handed over: returns at once
         sizes = writer.durable_bytes, writer.bytes_written
-        drained = asyncio.get_running_loop().run_in_executor(None, disk.drain)
+        drained = asyncio.get_running_loop().run_in_executor(None, disk.close)
         ticks = 0
         while not drained.done():  # the loop's own work while the disk takes ~6 s
             await asyncio.sleep(0.01)
@@ -205,7 +205,7 @@ def test_a_disk_that_takes_seconds_to_fsync_does_not_stall_the_event_loop(tmp_pa
         return ticks, *sizes
 
     ticks, durable_before, queued_before = asyncio.run(fly())
-    writer.close()
+    writer.close()  # a new disk thread closes the file; disk.close waits for it
     disk.close()
     assert ticks >= 20, ticks  # the inline writer blocked the loop for every fsync: ~1 tick
     size = (tmp_path / "samples.csv").stat().st_size
