@@ -57,7 +57,8 @@ def fly(drones: int, mode: str, scenario: Path, max_wall_s: float, out: Path) ->
     cmd = [PLUMEFLEET, "run", "--drones", str(drones), "--scenario", str(scenario),
            "--out", str(out), "--seed", "0", "--rerun", "off",
            "--zenoh", f"tcp/127.0.0.1:{free_tcp_port()}"]  # fmt: skip
-    cmd += ["--lockstep", "--speedup", "max"] if mode == "lockstep" else ["--speedup", "1"]
+    free = ["--free-running", "--speedup", "1"]
+    cmd += ["--lockstep", "--speedup", "max"] if mode == "lockstep" else free
     load = os.getloadavg()[0]
     start = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -73,7 +73,8 @@ def main() -> int:
         scenario.write_text(SCENARIO)
         runs: dict[str, list[dict]] = {"lockstep_max": [], "free_speedup_1": [],
                                        f"lockstep_paced_{PACE:g}": []}  # fmt: skip
-        options = {"lockstep_max": ("--lockstep", "--speedup", "max"), "free_speedup_1": (),
+        options = {"lockstep_max": ("--lockstep", "--speedup", "max"),
+                   "free_speedup_1": ("--free-running",),
                    f"lockstep_paced_{PACE:g}": ("--lockstep", "--speedup", str(PACE))}  # fmt: skip
         for i in range(ROUNDS):
             for name, clock in options.items():

@@ -7,7 +7,7 @@ error, as the PD loop of Table 4.2 settles to, capped at 5 m/s horizontally, 5 m
 integrated at 20 Hz. The mission's own code does the rest: the planner
 (:func:`gcs.planners.make_planner`) once per ``[pso] period_s`` from the same
 :class:`~gcs.planners.Observation` the mission builds, the separation guard
-(:class:`gcs.search.separation.SeparationGuard`, with the planner's leader) at
+(:class:`gcs.flight.separation.SeparationGuard`, with the planner's leader) at
 ``[mission] guard_rate_hz``, the stopping rule (:mod:`gcs.planners.stopping`) and the source
 fit (:func:`gcs.search.source_fit.fit_source`, with the scenario's ``[estimate]``, on the
 plume's steady equivalent, as the mission fits). Readings at ``[sensor] rate_hz`` from the
@@ -51,13 +51,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from gcs.flight.separation import SeparationGuard  # noqa: E402
 from gcs.planners import PLANNERS, Observation, make_planner  # noqa: E402
 from gcs.planners.stopping import search_converged  # noqa: E402
-from gcs.search.separation import SeparationGuard  # noqa: E402
 from gcs.search.source_fit import average_by_location, fit_source  # noqa: E402
 from gcs.search.starts import start_positions  # noqa: E402
+from protocol.plume import plume_from_section  # noqa: E402
 from protocol.scenario import Scenario, load_scenario  # noqa: E402
-from sitl.environment import GasSensor, plume_from_section  # noqa: E402
+from sitl.environment import GasSensor  # noqa: E402
 
 DT = 0.05  # s, fleet model step
 GAIN = 2.0  # Kp / Kd, 1/s: the PD loop's speed per metre of error

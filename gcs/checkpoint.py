@@ -32,7 +32,7 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -42,8 +42,12 @@ from gcs.link.vehicle_link import GasSample
 from protocol.scenario import Scenario, ScenarioError, parse_scenario, scenario_to_dict
 
 if TYPE_CHECKING:
-    from gcs.mission import Mission
+    from gcs.flight.members import Particle
+    from gcs.flight.targets import TargetSender
+    from gcs.link.fleet import Fleet
     from gcs.outputs import SamplesWriter
+    from gcs.search.record import SearchRecord
+    from gcs.search.search_loop import SearchLoop
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -75,7 +79,23 @@ def scenario_fingerprint(scenario: Scenario) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def capture(mission: Mission) -> dict[str, Any]:
+class Checkpointed(Protocol):
+    """What a checkpoint saves of a mission, and restores into it (gcs/mission.py)."""
+
+    scenario: Scenario
+    fleet: Fleet
+    clock: MissionClock
+    sensor: str
+    seed: int
+    out_dir: Path
+    particles: list[Particle]
+    record: SearchRecord
+    search: SearchLoop
+    targets: TargetSender
+    samples_writer: SamplesWriter | None
+
+
+def capture(mission: Checkpointed) -> dict[str, Any]:
     """The checkpoint of ``mission`` as it stands after a search iteration (see the module
     docstring for what it holds)."""
     m = mission
@@ -90,16 +110,16 @@ def capture(mission: Mission) -> dict[str, Any]:
         "sensor": m.sensor,
         "seed": m.seed,
         "gas_name": m.fleet.gas_name,
-        "iteration": m.iteration,
+        "iteration": m.record.iteration,
         "sim_time_s": m.clock.now(),
         "saved_at_unix_s": time.time(),
         "samples_bytes": m.samples_writer.bytes_written if m.samples_writer else 0,
-        "fit_excluded_rows": m.fit_excluded_rows,
-        "history": m.history,
-        "min_separation_m": m.min_separation,
-        "planner": {"kind": m.swarm.name, "state": m.swarm.state_dict()},
-        "sensor_health": m.health.state_dict() if m.health is not None else None,
-        "sensor_faults": {str(k): v for k, v in m.sensor_faults.items()},
+        "fit_excluded_rows": m.record.fit_excluded_rows,
+        "history": m.record.history,
+        "min_separation_m": m.targets.min_separation_m,
+        "planner": {"kind": m.record.swarm.name, "state": m.record.swarm.state_dict()},
+        "sensor_health": m.record.health.state_dict() if m.record.health is not None else None,
+        "sensor_faults": {str(k): v for k, v in m.record.sensor_faults.items()},
         "particles": [
             {
                 "sysid": p.vehicle.sysid,
@@ -138,7 +158,7 @@ class CheckpointWriter:
         with contextlib.suppress(OSError):
             self.path.unlink()
 
-    def save(self, mission: Mission, finished: bool = False) -> None:
+    def save(self, mission: Checkpointed, finished: bool = False) -> None:
         """Write ``mission``'s checkpoint; ``finished``: its search is over (converged or out
         of iterations), so there is nothing left to resume."""
         if self.error is not None:
@@ -219,7 +239,7 @@ class Checkpoint:
         since_start_wall_s = float(self.data["sim_time_s"]) / speedup + gap_wall_s
         return MissionClock(speedup, time.monotonic() - since_start_wall_s)
 
-    def restore(self, mission: Mission) -> None:
+    def restore(self, mission: Checkpointed) -> None:
         """Put the checkpoint's search state into ``mission``, whose vehicles have answered:
         its particles (in the checkpoint's order), planner, sensor health, history, counters
         and the source fit's samples (read back from samples.csv). CheckpointError (one line)
@@ -239,23 +259,24 @@ class Checkpoint:
                 p.best_iterations = int(x["best_iterations"])
                 p.lost_at_s = [float(t) for t in x["lost_at_s"]]
                 p.rejoined_at_s = [float(t) for t in x["rejoined_at_s"]]
-            m.swarm = m.make_planner(len(saved))
-            m.swarm.load_state(d["planner"]["state"])
+            m.record.swarm = m.search.make_planner(len(saved))
+            m.record.swarm.load_state(d["planner"]["state"])
             if d["sensor_health"] is not None:
-                m.health = m.make_sensor_health([p.vehicle.sysid for p in m.particles])
-                m.health.load_state(d["sensor_health"])
-            m.sensor_faults = {int(k): v for k, v in d["sensor_faults"].items()}
-            m.iteration = int(d["iteration"])
-            m.history = [float(x) for x in d["history"]]
-            m.min_separation = float(d["min_separation_m"])
-            m.fit_excluded_rows = [[int(a), int(b)] for a, b in d["fit_excluded_rows"]]
+                sysids = [p.vehicle.sysid for p in m.particles]
+                m.record.health = m.search.make_sensor_health(sysids)
+                m.record.health.load_state(d["sensor_health"])
+            m.record.sensor_faults = {int(k): v for k, v in d["sensor_faults"].items()}
+            m.record.iteration = int(d["iteration"])
+            m.record.history = [float(x) for x in d["history"]]
+            m.targets.min_separation_m = float(d["min_separation_m"])
+            m.record.fit_excluded_rows = [[int(a), int(b)] for a, b in d["fit_excluded_rows"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{self.path}: damaged checkpoint: {exc}") from None
-        m.all_samples, rows = read_samples(m.out_dir / "samples.csv", self.samples_bytes,
-                                           m.fit_excluded_rows)  # fmt: skip
+        m.record.all_samples, rows = read_samples(m.out_dir / "samples.csv", self.samples_bytes,
+                                           m.record.fit_excluded_rows)  # fmt: skip
         if m.samples_writer is not None:
             m.samples_writer.rows = rows  # row numbers go on from the file's
-        m.resumed_from = self.iteration
+        m.record.resumed_from = self.iteration
 
 
 def load_checkpoint(out_dir: Path) -> Checkpoint:

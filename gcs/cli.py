@@ -1,11 +1,13 @@
-"""The ``plumefleet`` command: one entry point, one sub-command per job.
+"""The ground station's sub-commands of ``plumefleet`` (plumefleet/cli.py adds the vehicle's).
 
 Sub-commands import their implementation only when run, so ``plumefleet --help`` is fast.
 Exit codes of ``gcs`` and ``run``: 0 the mission converged; 1 it did not, or failed (also
 on Ctrl-C and SIGTERM), with summary.json's ``failure`` saying why and one line
 ``plumefleet gcs: mission failed: REASON`` on stderr, or when summary.json could not be
 written (one line ``plumefleet gcs: error: summary.json: ...``); 2 bad arguments or files,
-also an ``--out`` that cannot be written (checked before anything starts).
+also an ``--out`` that cannot be written (checked before anything starts). ``run`` flies
+lockstep unless ``--free-running`` (``--lockstep`` is accepted and changes nothing); ``gcs``
+flies free-running unless ``--lockstep``, and only free-running can ``--resume``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import argparse
 import dataclasses
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from protocol.bus import DEFAULT_ENDPOINT
@@ -25,11 +27,12 @@ from protocol.cli_args import (
     fail,
     finite_float,
     positive_float,
+    run_command,
     speedup,
 )
 from protocol.scenario import BUILT_IN_SCENARIOS, PLANNER_NAMES, PlannerSection
 
-__all__ = ["build_parser", "main"]
+__all__ = ["add_commands", "build_parser", "main"]
 
 
 def _add_scenario_parser(sub: argparse._SubParsersAction) -> None:
@@ -50,24 +53,11 @@ def _run_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
-def _mission_options(p: argparse.ArgumentParser) -> None:
-    """The options ``gcs`` and ``run`` share (DESIGN.md "Command line")."""
+def _mission_options(p: argparse.ArgumentParser, command: str) -> None:
+    """The options ``gcs`` and ``run`` share (DESIGN.md "Command line"); ``run`` flies
+    lockstep unless ``--free-running``, ``gcs`` free-running unless ``--lockstep``."""
     p.add_argument("--scenario", default="paper", metavar="FILE|paper")
-    p.add_argument(
-        "--speedup",
-        type=speedup,
-        default=1.0,
-        metavar="K|max",
-        help="sim seconds per wall second the vehicles run at; with --lockstep the pace "
-        "of the clock, max: as fast as the slowest vehicle allows",
-    )
-    p.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="one clock for the fleet: the ground station grants every vehicle each step "
-        "of sim time over the zenoh bus (--zenoh), so none runs ahead and a run with one "
-        "--seed repeats exactly",
-    )
+    _clock_options(p, command)
     p.add_argument(
         "--out",
         type=Path,
@@ -99,7 +89,7 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
         help="the search strategy (gcs/planners/; default: the scenario's [planner] name, "
         f"else {PlannerSection().name})",
     )
-    _live_options(p, zenoh_role="listens on", fleet="default")
+    _live_options(p, zenoh_role="listens on", fleet="default", replace_taken=command == "run")
     p.add_argument(
         "--bus-rate",
         type=positive_float,
@@ -109,8 +99,63 @@ def _mission_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _live_options(p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None) -> None:
-    """``--rerun``, ``--zenoh`` and ``--fleet`` (DESIGN.md "Command line")."""
+_LOCKSTEP = (
+    "one clock for the fleet: the ground station grants every vehicle each step of "
+    "sim time over zenoh, so none runs ahead, a stall of any process only pauses the "
+    "simulation, and a run with one --seed repeats exactly"
+)
+
+
+def _clock_options(p: argparse.ArgumentParser, command: str) -> None:
+    """``--speedup`` and the clock: ``--lockstep`` for ``gcs``; ``--free-running`` (and the
+    no-op ``--lockstep`` of older command lines) for ``run``."""
+    if command == "gcs":
+        p.add_argument(
+            "--speedup",
+            type=speedup,
+            default=1.0,
+            metavar="K|max",
+            help="sim seconds per wall second the vehicles run at; with --lockstep "
+            "the pace of the clock, max: as fast as the slowest vehicle allows",
+        )
+        p.add_argument(
+            "--lockstep",
+            action="store_true",
+            help=f"{_LOCKSTEP} (over the bus, --zenoh; the vehicles' sitl --lockstep)",
+        )
+        return
+    p.add_argument(
+        "--speedup",
+        type=speedup,
+        default=1.0,
+        metavar="K|max",
+        help="sim seconds per wall second: the pace of the lockstep clock, from when the "
+        "vehicles start (max: as fast as the slowest vehicle allows), or with "
+        "--free-running the speed the vehicles run at",
+    )
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument(
+        "--free-running",
+        action="store_true",
+        help="no lockstep: the vehicles run on their own clocks at --speedup "
+        "(real-time demos, timing work); a stalled ground station is then "
+        "silence, and their GCS failsafe acts",
+    )
+    clock.add_argument(
+        "--lockstep",
+        action="store_true",
+        help=f"the default, so this does nothing (kept for older command lines): "
+        f"{_LOCKSTEP}; the clock rides the bus, or with --zenoh off or a config "
+        "file a private loopback session",
+    )
+
+
+def _live_options(
+    p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None, replace_taken: bool = False
+) -> None:
+    """``--rerun``, ``--zenoh`` and ``--fleet`` (DESIGN.md "Command line"); with
+    ``replace_taken`` (``run``) ``--zenoh`` defaults to None: the default endpoint, or a free
+    port when that one is taken (gcs/live/run_endpoints.py)."""
     p.add_argument(
         "--rerun",
         type=_rerun_mode,
@@ -119,13 +164,14 @@ def _live_options(p: argparse.ArgumentParser, zenoh_role: str, fleet: str | None
         help="auto (viewer if a display exists, else save), spawn, connect[:URL], "
         "serve[:PORT], save:FILE, off; all but off also write DIR/recording.rrd",
     )
+    taken = "; a free port when that one is taken, printed" if replace_taken else ""
     p.add_argument(
         "--zenoh",
-        default=DEFAULT_ENDPOINT,
+        default=None if replace_taken else DEFAULT_ENDPOINT,
         metavar="off|tcp/HOST:PORT|connect:tcp/HOST:PORT|CONFIG.json5",
-        help=f"the fleet bus: off, the endpoint it {zenoh_role} (default {DEFAULT_ENDPOINT}, "
-        "peer mode, no multicast scouting), connect:ENDPOINT (a client of the zenoh router "
-        "there, e.g. plumefleet router), or a zenoh config file of yours",
+        help=f"the fleet bus: off, the endpoint it {zenoh_role} (default {DEFAULT_ENDPOINT}"
+        f"{taken}; peer mode, no multicast scouting), connect:ENDPOINT (a client of the zenoh "
+        "router there, e.g. plumefleet router), or a zenoh config file of yours",
     )
     p.add_argument(
         "--fleet",
@@ -188,7 +234,7 @@ def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
         help="how many vehicles to wait for (default: one per URL, or the "
         "scenario's fleet size when listening)",
     )
-    _mission_options(p)
+    _mission_options(p, "gcs")
     p.add_argument(
         "--signing-key",
         default=None,
@@ -204,7 +250,8 @@ def _add_gcs_parser(sub: argparse._SubParsersAction) -> None:
         help="go on with the mission whose checkpoint.json is in DIR (e.g. after the ground "
         "station was killed): the same vehicles (taken back into GUIDED, re-armed and taken "
         "off if their failsafe landed them), scenario and options, the search from its last "
-        "iteration; samples.csv and summary.json stay in DIR",
+        "iteration; samples.csv and summary.json stay in DIR; free-running only (plumefleet "
+        "run has no --resume: its vehicles stop with it)",
     )
     # options a resumed run takes from its checkpoint: None here tells "not given"
     p.set_defaults(func=_run_gcs, resume_defaults={k: p.get_default(k) for k in _RESUMED},
@@ -245,7 +292,8 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "run",
         help="the main job: start N simulated drones and the GCS, fly",
         description="Start N sitl processes and the GCS, fly the mission, stop "
-        "everything; exit 0 when the mission converged, 1 when it did not.",
+        "everything; exit 0 when the mission converged, 1 when it did not. Lockstep "
+        "unless --free-running.",
     )
     p.add_argument(
         "--drones",
@@ -261,7 +309,7 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         help="MAVLink 2 signing: a new key in OUT/signing.key (mode 0600) for the vehicles "
         "and the ground station, which refuse unsigned, wrongly signed and replayed frames",
     )
-    _mission_options(p)
+    _mission_options(p, "run")
     p.set_defaults(func=_run_run)
 
 
@@ -299,8 +347,9 @@ def _configure_logging() -> None:
     )
 
 
-def _open_live(args: argparse.Namespace, prog: str):
-    """The bus and Rerun outputs the arguments ask for, or None after a one-line error."""
+def _open_live(args: argparse.Namespace, prog: str, note: str = ""):
+    """The bus and Rerun outputs the arguments ask for, or None after a one-line error;
+    ``note`` ends the bus's line."""
     from gcs.live.live_outputs import open_live_outputs
     from gcs.live.rerun_output import RerunModeError, viewer_url
     from gcs.live.zenoh_session import BusError
@@ -311,7 +360,7 @@ def _open_live(args: argparse.Namespace, prog: str):
         fail(prog, exc)
         return None
     if args.zenoh != "off":
-        print(f"-- bus: plumefleet/{args.fleet}/** on {args.zenoh}", file=sys.stderr)
+        print(f"-- bus: plumefleet/{args.fleet}/** on {args.zenoh}{note}", file=sys.stderr)
     if live.rrd_path is not None:
         where = {"serve": f"; viewers: rerun --connect {viewer_url(args.rerun.port)}",
                  "connect": f"; to {args.rerun.url}"}.get(args.rerun.kind, "")  # fmt: skip
@@ -319,41 +368,50 @@ def _open_live(args: argparse.Namespace, prog: str):
     return live
 
 
-def _bus_port_problem(spec: str) -> str | None:
-    """The one-line "port is taken" error for a bus endpoint the ground station would listen
-    on (None: free, or not a listening spec)."""
-    from gcs.live.zenoh_session import BusError, check_listen_port
-
-    try:
-        check_listen_port(spec)
-    except BusError as exc:
-        return str(exc)
-    return None
-
-
 def _lockstep_problem(args: argparse.Namespace) -> str | None:
-    """Why ``--lockstep`` / ``--speedup max`` cannot be had as asked (None: fine)."""
+    """Why the clock cannot be had as asked (None: fine). ``run``'s lockstep works with
+    every ``--zenoh`` (gcs/live/run_endpoints.py); ``gcs --lockstep`` needs the bus (its
+    vehicles are told the endpoint) and cannot resume (a checkpoint's vehicles ran free)."""
     if not args.lockstep:
-        return "--speedup max needs --lockstep" if math.isinf(args.speedup or 1.0) else None
+        if not math.isinf(args.speedup or 1.0):
+            return None
+        return (
+            "--speedup max needs --lockstep"
+            if args.command == "gcs"
+            else "--speedup max needs the lockstep clock: leave out --free-running"
+        )
+    if args.command == "run":
+        return None
     if args.zenoh == "off":
         return "--lockstep runs its clock over the zenoh bus: give --zenoh tcp/HOST:PORT"
-    if getattr(args, "resume", None) is not None:
+    if args.resume is not None:
         return "--lockstep cannot resume a checkpoint (its vehicles ran free)"
     return None
 
 
-def _lockstep_settings(args: argparse.Namespace, live):
-    """The lockstep clock's settings (on the bus's session), or None without --lockstep."""
+def _lockstep_settings(args: argparse.Namespace, session, paced_from_wall: float | None = None):
+    """The lockstep clock's settings on zenoh ``session`` (paced from ``paced_from_wall``,
+    see gcs/link/lockstep.py LockstepSettings), or None when free-running."""
     if not args.lockstep:
         return None
     from gcs.link.lockstep import LockstepSettings
 
-    return LockstepSettings(live.bus.session, args.fleet, pace=args.speedup)
+    return LockstepSettings(session, args.fleet, pace=args.speedup,
+                            paced_from_wall=paced_from_wall)  # fmt: skip
+
+
+def _clock_line(args: argparse.Namespace, ends) -> str:
+    """``run``'s progress line saying how sim time is kept."""
+    pace = "as fast as the vehicles go" if math.isinf(args.speedup) else f"{args.speedup:g}x"
+    if not args.lockstep:
+        return f"-- clock: free-running, the vehicles' own at {pace}"
+    where = (f"a zenoh session of its own on {ends.clock} (--zenoh {args.zenoh})"
+             if ends.private_clock else "the bus")  # fmt: skip
+    return f"-- clock: lockstep, {pace}, over {where}"
 
 
 def _run_gcs(args: argparse.Namespace) -> int:
-    import asyncio
-
+    from gcs.link.event_loop import run
     from gcs.link.transport import TransportError
     from gcs.runner import fly
 
@@ -381,11 +439,11 @@ def _run_gcs(args: argparse.Namespace) -> int:
     if live is None:
         return EXIT_USAGE
     try:
-        summary = asyncio.run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
-                                  expected, args.seed, signing_key=signing_key,
-                                  listeners=live.listeners,
-                                  gas_name=args.gas_name, resume=resume,
-                                  lockstep=_lockstep_settings(args, live)))  # fmt: skip
+        lockstep = _lockstep_settings(args, live.bus.session if args.lockstep else None)
+        summary = run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
+                          expected, args.seed, signing_key=signing_key,
+                          listeners=live.listeners, gas_name=args.gas_name, resume=resume,
+                          lockstep=lockstep))  # fmt: skip
     except TransportError as exc:
         return fail("gcs", exc)
     except KeyboardInterrupt:  # before the mission's own handlers were in place
@@ -396,8 +454,11 @@ def _run_gcs(args: argparse.Namespace) -> int:
 
 
 def _run_run(args: argparse.Namespace) -> int:
-    from gcs.launcher import LaunchError, run_mission, started_vehicles
+    from gcs.launcher import LaunchError, started_vehicles
+    from gcs.live.run_endpoints import run_endpoints
+    from gcs.live.zenoh_session import BusError
 
+    args.lockstep = not args.free_running  # --lockstep: the default anyway
     if problem := _lockstep_problem(args):
         return fail("run", problem)
     scenario = _load(args, "run")
@@ -413,28 +474,79 @@ def _run_run(args: argparse.Namespace) -> int:
     _configure_logging()
     scenario_arg = (args.scenario if args.scenario in BUILT_IN_SCENARIOS
                     else str(Path(args.scenario).resolve()))  # fmt: skip
-    if problem := _bus_port_problem(args.zenoh):
-        return fail("run", problem)  # before any vehicle starts: nothing flies
-    lockstep_bus = (args.zenoh, args.fleet) if args.lockstep else None
+    try:
+        ends = run_endpoints(args.zenoh, args.lockstep)
+    except BusError as exc:
+        return fail("run", exc)  # before any vehicle starts: nothing flies
+    args.zenoh = ends.bus
+    lockstep_bus = (ends.clock, args.fleet) if args.lockstep else None
     try:  # the vehicles first: the ground station's own start (live outputs) runs beside theirs
         with started_vehicles(scenario, scenario_arg, drones, args.out, args.speedup,
                               args.seed, lockstep_bus, key_file) as vehicles:  # fmt: skip
-            live = _open_live(args, "run")
-            if live is None:
+            summary = _fly_run(args, scenario, vehicles, ends)
+            if summary is None:
                 return EXIT_USAGE
-            try:
-                vehicles.check_interrupt()  # a Ctrl-C while the live outputs opened
-                summary = run_mission(vehicles, scenario, args.speedup, args.sensor,
-                                      live.listeners, args.gas_name,
-                                      _lockstep_settings(args, live))  # fmt: skip
-            finally:
-                live.close()
+        _add_truth_separation(summary, args.out)  # the vehicles have stopped: logs closed
     except LaunchError as exc:
         fail("run", exc)
         return 1  # the arguments were fine; the machine could not start a vehicle
     except KeyboardInterrupt:  # while the vehicles were starting, before the mission
         summary = _interrupted_summary(scenario, args)
+    finally:
+        ends.release()
     return _report(summary, args.out, "run")
+
+
+def _fly_run(args: argparse.Namespace, scenario, vehicles, ends) -> dict | None:
+    """``run`` once its vehicles are starting: the clock's session and the live outputs
+    opened on the ports ``ends`` held, the mission flown; its summary, or None after a
+    one-line error."""
+    from gcs.launcher import run_mission
+    from gcs.live.zenoh_session import BusError
+
+    ends.release()  # just before the ground station listens there
+    try:
+        clock_session = ends.open_clock()
+    except BusError as exc:
+        fail("run", exc)
+        return None
+    note = f" ({ends.replaced} is taken)" if ends.replaced else ""
+    live = _open_live(args, "run", note)
+    if live is None:
+        if clock_session is not None:
+            clock_session.close()
+        return None
+    print(_clock_line(args, ends), file=sys.stderr)
+    try:
+        vehicles.check_interrupt()  # a Ctrl-C while the live outputs opened
+        session = clock_session or (live.bus.session if args.lockstep else None)
+        lockstep = _lockstep_settings(args, session, vehicles.started_wall)
+        return run_mission(vehicles, scenario, args.speedup, args.sensor, live.listeners,
+                           args.gas_name, lockstep)  # fmt: skip
+    finally:
+        live.close()
+        if clock_session is not None:
+            clock_session.close()
+
+
+def _add_truth_separation(summary: dict, out: Path) -> None:
+    """summary.json's ``truth_separation``: the closest approach of two airborne vehicles
+    by their own truth logs (gcs/truth_separation.py), beside the ground station's own
+    ``min_separation_m``; rewritten in place, and said on stderr."""
+    from gcs.outputs import OutputError, write_summary
+    from gcs.truth_separation import SeparationError, closest_approach, describe
+
+    try:
+        truth = closest_approach(out, summary=summary)
+    except SeparationError as exc:
+        print(f"-- no truth separation: {exc}", file=sys.stderr)
+        return
+    summary["truth_separation"] = truth
+    print(f"-- truth logs: {describe(truth)}", file=sys.stderr)
+    try:
+        write_summary(out / "summary.json", summary)
+    except OutputError as exc:
+        summary["summary_error"] = str(exc)
 
 
 def _signing_key(path: str | None):
@@ -595,39 +707,68 @@ def _run_screenshot(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole command line."""
-    from sitl.cli import add_sitl_parser
-    from sitl.tools_cli import add_plume_parser, add_simulate_parser
+def _add_separation_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "separation",
+        help="the closest pair of airborne vehicles of a run, from the vehicles' truth logs",
+        description="Read OUT/logs/vehicle-*.tlog (the vehicles' own truth records) and print "
+        "the closest approach of two airborne vehicles over the whole run, on sim time when "
+        "the run was lockstep, else on the logs' wall-clock stamps, with the pair, the time "
+        "and the mission phase then.",
+    )
+    p.add_argument("out", type=Path, metavar="OUT", help="a run's --out directory")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.set_defaults(func=_run_separation)
 
-    parser = OneLineArgumentParser(
-        prog="plumefleet",
-        description="A simulated quadrotor fleet that finds the source of an air-pollution "
-        "plume over MAVLink.",
-    )
-    sub = parser.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", parser_class=OneLineArgumentParser
-    )
+
+def _run_separation(args: argparse.Namespace) -> int:
+    import json
+
+    from gcs.truth_separation import SeparationError, closest_approach, describe
+
+    try:
+        result = closest_approach(args.out)
+    except SeparationError as exc:
+        return fail("separation", exc)
+    print(json.dumps(result) if args.json else describe(result))
+    return 0
+
+
+def add_commands(
+    sub: argparse._SubParsersAction,
+    vehicle_commands: Callable[[argparse._SubParsersAction], None] | None = None,
+) -> None:
+    """The ground station's sub-commands on ``sub``; ``vehicle_commands(sub)`` adds the
+    vehicle's after ``run`` and ``gcs`` (plumefleet/cli.py), so that ``--help`` lists them
+    in the order a user meets them."""
     _add_run_parser(sub)
     _add_gcs_parser(sub)
-    add_sitl_parser(sub)
-    add_simulate_parser(sub)
-    add_plume_parser(sub)
+    if vehicle_commands is not None:
+        vehicle_commands(sub)
     _add_scenario_parser(sub)
     _add_view_parser(sub)
     _add_router_parser(sub)
     _add_screenshot_parser(sub)
+    _add_separation_parser(sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ground station's command line (``python -m gcs.cli``; ``plumefleet`` adds the
+    vehicle's sub-commands)."""
+    parser = OneLineArgumentParser(
+        prog="plumefleet",
+        description="The plumefleet ground station: fly a fleet, watch its bus, read its logs.",
+    )
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=OneLineArgumentParser
+    )
+    add_commands(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the process exit code."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except KeyboardInterrupt:  # gcs and run write their summary first; other commands stop
-        print(f"plumefleet {args.command}: interrupted", file=sys.stderr)
-        return 1
+    """Run the ground station's command line; returns the process exit code."""
+    return run_command(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from collections.abc import Awaitable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from protocol.cli_args import INTERRUPT_SIGNALS
 from protocol.inherited_socket import handing_down
 from protocol.parent_death import child_env
 from protocol.scenario import Scenario
@@ -31,7 +32,6 @@ if TYPE_CHECKING:
     from gcs.link.lockstep import LockstepSettings
 
 __all__ = [
-    "INTERRUPT_SIGNALS",
     "LaunchError",
     "SitlFleet",
     "free_tcp_port",
@@ -46,7 +46,6 @@ T = TypeVar("T")
 # vehicle, is a launch error
 START_WATCH_WALL_S = 5.0
 WATCH_PERIOD_WALL_S = 0.1
-INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C and a polite kill: both end a run
 
 
 class LaunchError(RuntimeError):
@@ -105,6 +104,7 @@ class SitlFleet:
         self.ports: list[int] = []
         self.links: Fleet | None = None  # the ground station's, once open (see opened)
         self.interrupted: str | None = None  # a signal noted while starting (started_vehicles)
+        self.started_wall: float | None = None  # monotonic wall time of :meth:`start`
 
     def note_interrupt(self, signum: int, _frame: object = None) -> None:
         """Signal handler while the vehicles start: note SIGINT or SIGTERM, acted on at the
@@ -124,6 +124,7 @@ class SitlFleet:
         """Start one vehicle below each start position; returns the GCS's URLs. Nothing
         waits for a vehicle to come up: each Popen returns once its child has exec'd
         (vfork, no preexec_fn), so they all start together."""
+        self.started_wall = time.monotonic()
         socks = bound_udp_sockets(len(starts))  # each handed to its vehicle: no port race
         self.ports = [s.getsockname()[1] for s in socks]
         logs = self.out_dir / "logs"
@@ -138,6 +139,7 @@ class SitlFleet:
                 *(self.lockstep_args or ("--speedup", str(self.speedup))),
                 "--seed", str(self.seed * 1000 + sysid),
                 "--params", str(logs / f"params-{sysid}.json"),
+                "--tlog", str(logs / f"vehicle-{sysid}.tlog"),  # its truth log (sitl/truth_log.py)
                 *(("--signing-key", str(self.signing_key_file)) if self.signing_key_file else ()),
             ]  # fmt: skip
             log_file = (logs / f"sitl-{sysid}.log").open("w")
@@ -260,6 +262,7 @@ def run_mission(
     (Ctrl-C or SIGTERM during the flight end the mission with failure "interrupted (...)",
     see gcs/runner.py). ``lockstep``: run the fleet's lockstep clock (the vehicles were
     started with its bus). A vehicle that exits during the start watch raises LaunchError."""
+    from gcs.link.event_loop import run
     from gcs.runner import fly
     from protocol.mavlink import load_signing_key
 
@@ -269,6 +272,6 @@ def run_mission(
         flight = fly(scenario, vehicles.urls(), vehicles.out_dir, speedup, sensor,
                      len(vehicles.procs), vehicles.seed, signing_key=key, listeners=listeners,
                      gas_name=gas_name, lockstep=lockstep, opened=vehicles.opened)  # fmt: skip
-        return asyncio.run(vehicles.watch_start(flight))
+        return run(vehicles.watch_start(flight))
     finally:
         vehicles.stop()

@@ -11,12 +11,16 @@ that stops heart-beating is dropped from the swarm and taken back when it comes 
 in GUIDED, re-armed and taken off if it restarted or landed); with fewer than 2 left the
 mission fails.
 
-This module holds the mission's state and runs its phases in order; each phase is a part of
-its own, mixed into :class:`Mission`: keeping the fleet flying in gcs/link/ (``takeoff``:
-configure to go to start; ``link_loss``: who is lost; ``take_back``: rejoining;
-``landing``: the final action), the search in gcs/search/ (``search_loop``: planner steps,
-guard, stop rules; ``source_estimate``: the fit), and summary.json's content in
-gcs/summary.py.
+This module holds the mission's record and runs its phases in order. The flight phases are
+objects of their own in gcs/flight/, each given the same narrow view (gcs/flight/context.py):
+``takeoff`` (configure, with the formation-safe GCS failsafe, to go to start), ``link_watch``
+(who is lost), ``recovery`` (rejoining), ``landing`` (the final action). None of them sends a
+target: each proposes, and one sender (gcs/flight/targets.py) guards every proposal against
+every airborne vehicle and sends it, from take-off to the last touchdown. The search in
+gcs/search/ (``search_loop``: planner steps and stop rules; ``source_estimate``: the fit) is
+still mixed into :class:`Mission`, as it owns the record a checkpoint saves; summary.json's
+content is gcs/summary.py's. Every task the mission starts it ends before :meth:`Mission.run`
+returns (and so before the links close).
 """
 
 from __future__ import annotations
@@ -24,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,25 +37,25 @@ import numpy as np
 
 from gcs.checkpoint import CHECKPOINT_NAME, Checkpoint, CheckpointError, CheckpointWriter
 from gcs.disk_worker import DiskWorker
-from gcs.link.clock import MissionClock
+from gcs.flight.context import FlightContext
+from gcs.flight.landing import Landing
+from gcs.flight.link_watch import LinkWatch
+from gcs.flight.members import MissionFailed, Particle
+from gcs.flight.recovery import Recovery
+from gcs.flight.takeoff import TakeOff
+from gcs.flight.targets import TargetSender
+from gcs.link.clock import LockstepClock, MissionClock
 from gcs.link.fleet import Fleet
-from gcs.link.landing import Landing
-from gcs.link.link_loss import LinkLoss
-from gcs.link.members import MissionFailed, Particle
-from gcs.link.take_back import TakeBack
-from gcs.link.takeoff import TakeOff
-from gcs.link.vehicle_link import CommandFailed, GasSample
+from gcs.link.vehicle_link import CommandFailed
 from gcs.loop_stall import LoopStallMeter
 from gcs.outputs import OutputError, ProgressDisplay, SamplesWriter, write_summary
-from gcs.planners import Planner
+from gcs.search.record import SearchRecord
 from gcs.search.search_loop import SearchLoop
-from gcs.search.sensor_health import SensorHealth
-from gcs.search.separation import SeparationGuard
 from gcs.search.source_estimate import SourceEstimation
 from gcs.search.starts import start_positions
 from gcs.summary import mission_summary
+from protocol.plume import Plume, plume_from_section
 from protocol.scenario import Scenario, scenario_to_dict
-from sitl.environment import FilamentPlume, GaussianPlume, plume_from_section
 
 __all__ = ["Mission", "MissionFailed"]
 
@@ -61,8 +64,8 @@ log = logging.getLogger("plumefleet.gcs")
 GAS_TIMEOUT_SIM_S = 20.0  # --sensor vehicle: sim s after configure for a first gas reading
 
 
-class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing):
-    """Fly one scenario with the vehicles of a fleet.
+class Mission:
+    """Fly one scenario with the vehicles of a fleet: the phases in order, their outputs.
 
     Parameters
     ----------
@@ -99,35 +102,32 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
         self.seed = seed
         self.progress = progress or ProgressDisplay(max_iterations=scenario.pso.max_iterations)
         self.listeners = listeners or []
-        self.plume: GaussianPlume | FilamentPlume = plume_from_section(scenario.plume)
+        self.plume: Plume = plume_from_section(scenario.plume)
         self.status = "connect"
-        self.particles: list[Particle] = []
-        self.iteration = 0
-        self.min_separation = math.inf
-        self.all_samples: list[tuple[int, GasSample]] = []
-        self.history: list[float] = []
-        self.tick_late_s: list[float] = []  # wall seconds each search tick woke up late
+        self.phases: list[dict[str, Any]] = []  # every transition: name, sim s, wall Unix s
+        self.lockstep = isinstance(clock, LockstepClock)
         self.samples_writer: SamplesWriter | None = None
-        self.converged = False
         self.failure: str | None = None
         self._abort_reason: str | None = None
         self._body: asyncio.Task | None = None
-        self._taking_back: dict[int, asyncio.Task] = {}  # sysid: its _take_back task
-        self._awake_since_wall = -math.inf  # when the search loop last woke on time (wall s)
         self.wall_start = time.monotonic()  # wall s (monotonic) the mission began
-        s = scenario
-        self.guard = SeparationGuard(s.mission.separation_m, s.search.min_ned, s.search.max_ned)
-        self.swarm: Planner | None = None  # the planner ([planner] name, --planner)
-        self.health: SensorHealth | None = None  # --sensor vehicle: gas sensor verdicts
-        self.sensor_faults: dict[int, dict[str, Any]] = {}  # sysid: its latest sensor fault
         self.resume = resume  # --resume: the checkpoint the search goes on from
-        self.resumed_from: int | None = None  # the iteration it was written after
-        self.fit_excluded_rows: list[list[int]] = []  # samples.csv rows [first, end) not fitted
         self.disk = DiskWorker()  # samples.csv and checkpoint.json writes, off the loop
         self.loop_stalls = LoopStallMeter()  # how long the loop was held (summary.json)
         self._loop: asyncio.AbstractEventLoop | None = None  # run()'s, for the disk's reports
         self.checkpoints = CheckpointWriter(out_dir / CHECKPOINT_NAME, on_error=self._disk_event,
                                             disk=self.disk)  # fmt: skip
+        # the phases, each an object on the same narrow view (gcs/flight/context.py)
+        self.flight = FlightContext(scenario, clock, fleet, sensor, self.event)
+        self.targets = TargetSender(self.flight)  # the one way out for every target
+        self.links = LinkWatch(self.flight, on_return=lambda p: self.recovery.start(p),
+                               returning=lambda sysid: self.recovery.returning(sysid))  # fmt: skip
+        self.takeoff = TakeOff(self.flight, self.links, self.targets)
+        self.recovery = Recovery(self.flight, self.takeoff, self.links)
+        self.record = SearchRecord()  # what the search found (checkpoint, summary.json)
+        self.search = SearchLoop(self.flight, self.links, self.targets, self.record, self, seed)
+        self.estimation = SourceEstimation(scenario, clock, self.plume, self.record, self.event)
+        self.landing = Landing(self.flight, self.takeoff, self.links, self.recovery)
 
     def emit(self, kind: str, payload: dict[str, Any]) -> None:
         for listener in self.listeners:
@@ -149,12 +149,29 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
     def _on_loop(self, fn: Callable[[], None]) -> None:
         self._loop.call_soon_threadsafe(fn)  # set by run(), before anything is written
 
+    def save_checkpoint(self) -> None:
+        """checkpoint.json after this iteration (gcs/checkpoint.py), on the disk's thread."""
+        self.checkpoints.save(self)
+
     def _disk_event(self, text: str) -> None:
         """:meth:`event` for a report from the disk's thread: run on the mission's loop."""
         self._on_loop(functools.partial(self.event, text))
 
+    @property
+    def particles(self) -> list[Particle]:
+        """Every vehicle the mission flies (the flight phases' list)."""
+        return self.flight.particles
+
+    @particles.setter
+    def particles(self, value: list[Particle]) -> None:
+        self.flight.particles = value
+
     def transition(self, status: str) -> None:
+        """Enter mission phase ``status`` (an event; summary.json's ``phases`` keep the sim
+        and wall times, so that the vehicles' truth logs can be read by phase)."""
         self.status = status
+        self.phases.append({"phase": status, "t": round(self.clock.now(), 3),
+                            "wall_unix_s": round(time.time(), 3)})  # fmt: skip
         self.event(f"mission: {status}")
 
     def abort(self, reason: str) -> None:
@@ -193,14 +210,16 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
                 raise  # run itself was cancelled, not the mission aborted
             self._fail(self._abort_reason)
         finally:
-            for task in [*helpers, *self._taking_back.values()]:
+            await self.recovery.close()
+            for task in helpers:
                 task.cancel()
+            await asyncio.gather(*helpers, return_exceptions=True)  # all ended before the links
             self.samples_writer.flush()
             self.samples_writer.close()
             self.disk.close()  # every row and checkpoint handed over is on the disk
             await asyncio.sleep(0)  # and a failure the disk reported is an event
         if self.failure is not None:
-            estimate = await self._estimate_or_none()
+            estimate = await self.estimation.estimate_or_none()
         summary = mission_summary(self, estimate)
         if self.samples_writer.error is not None:
             summary["samples_error"] = self.samples_writer.error
@@ -220,20 +239,25 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
     async def _fly(self, helpers: list[asyncio.Task]):
         """Every state from connect to the final action; returns the source estimate."""
         await self._connect()
-        await self._configure()
+        self.transition("configure")
+        await self.takeoff.configure()
         if self.sensor == "vehicle":
             helpers.append(asyncio.create_task(self._watch_gas()))
+        helpers.append(asyncio.create_task(self.targets.run()))  # to the last touchdown
         if self.resume is None:
-            await self._take_off()
-            await self._go_to_start()
+            await self.takeoff.take_off(self.transition)
+            self.transition("go to start positions")
+            await self.takeoff.go_to_start()
         else:
-            await self._take_back_all()
-        await self._search()
+            self.transition("take back")
+            self.flight.swarm_phase = "search"  # each holds where it is taken back
+            await self.recovery.take_back_all()
+        await self.search.run()
         self.checkpoints.save(self, finished=True)  # nothing left to resume
-        await self._end_take_backs()
+        await self.recovery.end_take_backs()
         self.transition("source estimate")
-        estimate = await self._estimate_or_none()  # a fit that fails is an event, not a crash
-        await self._final_action()
+        estimate = await self.estimation.estimate_or_none()  # a failed fit is an event
+        await self.landing.final_action(self.transition)
         return estimate
 
     async def _watch_gas(self) -> None:
@@ -274,15 +298,15 @@ class Mission(TakeOff, LinkLoss, TakeBack, SearchLoop, SourceEstimation, Landing
                 self.resume.restore(self)
             except CheckpointError as exc:
                 raise MissionFailed(f"cannot resume: {exc}") from None
-            self.event(f"resuming the search after iteration {self.resumed_from} "
-                       f"({len(self.all_samples)} samples kept)")  # fmt: skip
+            self.event(f"resuming the search after iteration {self.record.resumed_from} "
+                       f"({len(self.record.all_samples)} samples kept)")  # fmt: skip
 
     async def _stream_states(self) -> None:
         """Emit every active vehicle's state at the guard rate, all mission long (for the
         bus and the view; only runs when there are listeners)."""
         dt = 1.0 / self.scenario.mission.guard_rate_hz
         while True:
-            for p in self._active():
+            for p in self.particles:
                 v = p.vehicle
                 if v.state.position_local is None:
                     continue

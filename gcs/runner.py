@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any
 
 from gcs.checkpoint import Checkpoint
-from gcs.launcher import INTERRUPT_SIGNALS
 from gcs.link.clock import LockstepClock, MissionClock
 from gcs.link.fleet import Fleet
 from gcs.link.lockstep import LockstepAuthority, LockstepSettings
 from gcs.link.vehicle_link import DEFAULT_GAS_NAME
 from gcs.mission import Mission
+from protocol.cli_args import INTERRUPT_SIGNALS
 from protocol.scenario import Scenario
 
 __all__ = ["fly"]
@@ -49,6 +49,7 @@ async def fly(
     ``lockstep``: run the fleet's lockstep clock (gcs/link/lockstep.py) instead of reading
     sim time from free-running vehicles. ``opened``: called with the Fleet once its links
     are open (``plumefleet run``'s start watch follows which vehicles it has heard).
+    Run it with gcs.link.event_loop.run: the lockstep clock counts what that loop runs.
 
     Raises TransportError (before anything flies) for a URL that cannot be opened."""
     if resume is not None:

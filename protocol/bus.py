@@ -27,14 +27,14 @@ key (under plumefleet/<fleet>/)  payload fields
                                a TOML-shaped object); published at the start and answered
                                as a queryable, so a late viewer can draw the plume
 ``events``                     t, text: one line of the mission's event log
-``clock/grant``                the lockstep clock (``--lockstep``; its authority is the
-                               ground station): seq (1, 2, ...), from_s, until_s (fleet sim
-                               seconds: every vehicle may step from from_s to until_s, no
-                               further), step_s (until_s - from_s is a whole number of
-                               steps of step_s), sent {"<sysid>": MAVLink messages the ground
+``clock/grant``                the lockstep clock (``plumefleet run``'s default, ``gcs
+                               --lockstep``; its authority is the ground station): seq
+                               (1, 2, ...), from_s, until_s (fleet sim seconds: every
+                               vehicle may step from from_s to until_s, no further),
+                               step_s (until_s - from_s is a whole number of steps of
+                               step_s), sent {"<sysid>": MAVLink messages the ground
                                station has sent that vehicle so far, on the vehicle's own
-                               count}, members [sysids the
-                               barrier waits for]
+                               count}, members [sysids the barrier waits for]
 ``clock/ready/<sysid>``        a vehicle's answer: sysid, seq (of the grant it finished;
                                null before its first: "I am here"), t_s (its clock in fleet
                                sim seconds, null before its first grant), sent and

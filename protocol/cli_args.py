@@ -5,23 +5,28 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import signal
 import sys
 from collections.abc import Callable
 from typing import NoReturn
 
 __all__ = [
     "EXIT_USAGE",
+    "INTERRUPT_SIGNALS",
     "OneLineArgumentParser",
     "bounded_int",
     "fail",
     "finite_float",
     "positive_float",
+    "run_command",
     "speedup",
     "vec3",
 ]
 
 EXIT_USAGE = 2
 """Exit code for bad arguments or bad input files (DESIGN.md "Command line")."""
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""Ctrl-C and a polite kill: both end a run (the mission writes its summary first)."""
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):
@@ -89,3 +94,13 @@ def fail(command: str, message: object) -> int:
     """Report a user's error as one line on stderr; returns the exit code (2)."""
     print(f"plumefleet {command}: error: {message}", file=sys.stderr)
     return EXIT_USAGE
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed sub-command (``args.func``); its exit code. Ctrl-C outside a mission
+    (which writes its summary first) is one line and exit 1."""
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print(f"plumefleet {args.command}: interrupted", file=sys.stderr)
+        return 1

@@ -12,6 +12,7 @@ import math
 __all__ = ["EARTH_RADIUS_M", "geodetic_from_ned", "ned_from_geodetic"]
 
 EARTH_RADIUS_M = 6378137.0
+_RAD_PER_DEG = math.pi / 180.0  # math.radians' own factor
 
 
 def geodetic_from_ned(
@@ -27,8 +28,9 @@ def geodetic_from_ned(
 def ned_from_geodetic(
     origin: tuple[float, float, float], lat: float, lon: float, alt: float
 ) -> tuple[float, float, float]:
-    """NED offset (m) of (lat deg, lon deg, alt m AMSL) from ``origin``; inverse of the above."""
+    """NED offset (m) of (lat deg, lon deg, alt m AMSL) from ``origin``; inverse of the above.
+    ``lat``, ``lon`` and ``alt`` may be numpy arrays of one shape (then so is the offset)."""
     lat0, lon0, alt0 = origin
-    n = math.radians(lat - lat0) * EARTH_RADIUS_M
-    e = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    n = (lat - lat0) * _RAD_PER_DEG * EARTH_RADIUS_M  # = math.radians(lat - lat0), bit for bit
+    e = (lon - lon0) * _RAD_PER_DEG * EARTH_RADIUS_M * math.cos(math.radians(lat0))
     return n, e, alt0 - alt

@@ -21,6 +21,7 @@ __all__ = [
     "BUILT_IN_SCENARIOS",
     "ESTIMATE_UNKNOWNS",
     "FILAMENT_DEFAULTS",
+    "GCS_FAILSAFE_ACTIONS",
     "PLANNER_NAMES",
     "PLUME_MODELS",
     "ConvergenceSection",
@@ -327,6 +328,10 @@ class ConvergenceSection:
         return problems
 
 
+# [mission] gcs_failsafe -> ArduCopter's FS_GCS_ENABLE value ("keep": not set)
+GCS_FAILSAFE_ACTIONS = {"brake": 7, "land": 5, "rtl": 1, "off": 0, "keep": None}
+
+
 @dataclass(frozen=True, slots=True)
 class MissionSection:
     """How the GCS flies the mission.
@@ -335,12 +340,18 @@ class MissionSection:
     the thesis with its Morse term alone). ``final_action``: "land", "rtl" or "hold".
     ``guard_rate_hz``: how often the guard checks and targets are sent (sim time).
     ``start_tolerance_m``: how close to its start position a drone must come before the
-    search begins."""
+    search begins. ``gcs_failsafe``: the GCS-loss action the GCS sets on every vehicle at
+    configure and reads back (ArduCopter's FS_GCS_ENABLE): "brake" (7: stop and hold, LAND
+    when braking is impossible; the formation-safe default), "land" (5), "rtl" (1), "off"
+    (0) or "keep" (leave the vehicle's own). ``gcs_failsafe_timeout_s``: the FS_GCS_TIMEOUT
+    set with it, s (ArduCopter's default 5, range 2-120)."""
 
     separation_m: float = 2.0
     final_action: str = "land"
     guard_rate_hz: float = 10.0
     start_tolerance_m: float = 1.0
+    gcs_failsafe: str = "brake"
+    gcs_failsafe_timeout_s: float = 5.0
 
     def check(self) -> dict[str, str]:
         problems = {}
@@ -352,6 +363,11 @@ class MissionSection:
             problems["guard_rate_hz"] = "must lie in [0.5, 50] Hz"
         if self.start_tolerance_m <= 0.0:
             problems["start_tolerance_m"] = "must be positive"
+        if self.gcs_failsafe not in GCS_FAILSAFE_ACTIONS:
+            names = ", ".join(map(repr, GCS_FAILSAFE_ACTIONS))
+            problems["gcs_failsafe"] = f"must be one of {names}"
+        if not 2.0 <= self.gcs_failsafe_timeout_s <= 120.0:
+            problems["gcs_failsafe_timeout_s"] = "must lie in [2, 120] s (ArduCopter's range)"
         return problems
 
 

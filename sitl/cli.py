@@ -48,6 +48,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and gusts")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes)")
     p.add_argument(
+        "--tlog",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="truth log: every frame sent and received and the true state at 25 Hz of sim "
+        "time, in MAVProxy's tlog layout (its directory is made)",
+    )
+    p.add_argument(
         "--lockstep",
         action="store_true",
         help="step only when the ground station's lockstep clock grants it (over zenoh, "
@@ -124,11 +132,20 @@ def run(args: argparse.Namespace) -> int:
     if spawn[2] > 0.0:
         link.close()
         return fail("sitl", "--spawn must not be below the ground (D <= 0)")
+    truth_log = None
+    if args.tlog is not None:
+        from protocol.tlog import TlogError
+        from sitl.truth_log import TruthLog
+
+        try:
+            truth_log = TruthLog(args.tlog, args.sysid)
+        except TlogError as exc:
+            link.close()
+            return fail("sitl", exc)
     params = args.params or Path(f"plumefleet-sitl-{args.sysid}.json")
     profile = STOCK_ARDUCOPTER if args.stock_arducopter else DEFAULT
-    vehicle = Vehicle(
-        args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key, profile
-    )
+    vehicle = Vehicle(args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key,
+                      profile, truth_log)  # fmt: skip
     clock = None
     if args.lockstep:
         from sitl.lockstep import LockstepClient, LockstepError
@@ -137,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
             clock = LockstepClient(args.zenoh, args.fleet, args.sysid)
         except LockstepError as exc:
             link.close()
+            if truth_log is not None:
+                truth_log.close()
             return fail("sitl", exc)
     vehicle.run(clock)
     return 0

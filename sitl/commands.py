@@ -7,7 +7,7 @@ STATUSTEXT with the reason for every refusal, PARAM_VALUE for parameter traffic.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import mavlink as mav
@@ -15,18 +15,48 @@ from sitl.autopilot import NotReady, ParamError, Refusal
 from sitl.control import Setpoint
 from sitl.guided_commands import condition_yaw, reposition
 from sitl.mission_protocol import MISSION_HANDLERS, MISSION_TARGETED
+from sitl.vehicle_services import VehicleServices
 
 if TYPE_CHECKING:
-    from sitl.vehicle import Vehicle
+    from sitl.command_repeats import CommandRepeats
+    from sitl.guided_commands import TargetRate, TargetStamps
+    from sitl.mission_protocol import MissionProtocol
+    from sitl.profile import Profile
+    from sitl.telemetry import Telemetry
 
-__all__ = ["handle_message"]
+__all__ = ["CommandedVehicle", "handle_message"]
 
 ARM_FORCE_MAGIC = 21196
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111000, 0b111000000
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 
 
-def _command(v: Vehicle, msg) -> None:
+class CommandedVehicle(VehicleServices, Protocol):
+    """The vehicle as :func:`handle_message` sees it: :class:`VehicleServices` and the parts
+    the handlers here reach into (:class:`sitl.vehicle.Vehicle` is one).
+
+    Attributes
+    ----------
+    telemetry : the streams (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_DATA_STREAM).
+    profile : what the vehicle imitates (how a pre-arm refusal is answered).
+    missions : the mission protocol endpoint (MISSION_* and the mission commands).
+    repeats : commands already run, so a retry or copy is acknowledged, not run again.
+    target_stamps, target_rate : stale and flooding SET_POSITION_TARGET_* are dropped.
+    """
+
+    telemetry: Telemetry
+    profile: Profile
+    missions: MissionProtocol
+    repeats: CommandRepeats
+    target_stamps: TargetStamps
+    target_rate: TargetRate
+
+    def on_params_changed(self) -> None:
+        """Apply the parameter values after a PARAM_SET."""
+        ...
+
+
+def _command(v: CommandedVehicle, msg) -> None:
     cmd = msg.command
     params = [msg.param1, msg.param2, msg.param3, msg.param4]
     if msg.get_type() == "COMMAND_INT":
@@ -97,14 +127,14 @@ def _command(v: Vehicle, msg) -> None:
         v.send(reply)
 
 
-def _ack(v: Vehicle, msg, result: int) -> None:
+def _ack(v: CommandedVehicle, msg, result: int) -> None:
     accepted = result == mav.MAV_RESULT_ACCEPTED
     v.counters["commands_accepted" if accepted else "commands_refused"] += 1
     v.send(mav.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                            msg.get_srcComponent()))  # fmt: skip
 
 
-def _set_mode(v: Vehicle, msg) -> None:
+def _set_mode(v: CommandedVehicle, msg) -> None:
     try:
         v.autopilot.set_mode(int(msg.custom_mode))
     except Refusal as refusal:
@@ -120,7 +150,7 @@ def _target_fields(msg) -> tuple[list[float], list[float], float, float]:
     return pos, [msg.vx, msg.vy, msg.vz], msg.yaw, msg.yaw_rate
 
 
-def _position_target(v: Vehicle, msg) -> None:
+def _position_target(v: CommandedVehicle, msg) -> None:
     ap = v.autopilot
     mask = msg.type_mask
     if v.target_stamps.stale(msg, ap.time_s):  # overtaken on the way (guided_commands)
@@ -164,7 +194,7 @@ def _position_target(v: Vehicle, msg) -> None:
         v.announce(4, str(refusal))
 
 
-def _local_position(v: Vehicle, msg, pos: list[float]) -> list[float]:
+def _local_position(v: CommandedVehicle, msg, pos: list[float]) -> list[float]:
     frame = msg.coordinate_frame
     if msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
         lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
@@ -185,7 +215,7 @@ def _local_position(v: Vehicle, msg, pos: list[float]) -> list[float]:
     raise Refusal(f"Target refused: frame {frame} not supported")
 
 
-def _param_value(v: Vehicle, name: str):
+def _param_value(v: CommandedVehicle, name: str):
     """PARAM_VALUE as ArduPilot sends it: the parameter's own type, its value cast to float."""
     names = v.params.names()
     return mav.MAVLink_param_value_message(
@@ -193,12 +223,12 @@ def _param_value(v: Vehicle, name: str):
     )
 
 
-def _param_request_list(v: Vehicle, msg) -> None:
+def _param_request_list(v: CommandedVehicle, msg) -> None:
     for name in v.params.names():
         v.send(_param_value(v, name))
 
 
-def _param_request_read(v: Vehicle, msg) -> None:
+def _param_request_read(v: CommandedVehicle, msg) -> None:
     names = v.params.names()
     if msg.param_index >= 0:
         if msg.param_index >= len(names):
@@ -220,7 +250,7 @@ def _param_id(msg) -> str:
     return raw.rstrip("\x00")
 
 
-def _param_set(v: Vehicle, msg) -> None:
+def _param_set(v: CommandedVehicle, msg) -> None:
     """Set a parameter; the client's param_type is not checked (ArduPilot stores the value in
     the parameter's own type), the value is (see ParamStore.check)."""
     name = _param_id(msg)
@@ -238,25 +268,25 @@ def _param_set(v: Vehicle, msg) -> None:
     v.send(_param_value(v, name))
 
 
-def _heartbeat(v: Vehicle, msg) -> None:
+def _heartbeat(v: CommandedVehicle, msg) -> None:
     if msg.get_srcSystem() == int(v.params["SYSID_MYGCS"]):
         v.autopilot.gcs_heartbeat()
 
 
-def _timesync(v: Vehicle, msg) -> None:
+def _timesync(v: CommandedVehicle, msg) -> None:
     """Answer a TIMESYNC request (tc1 = 0) with our sim time in ns."""
     if msg.tc1 == 0:
         v.send(mav.MAVLink_timesync_message(int(v.autopilot.time_s * 1e9), msg.ts1))
 
 
-def _request_data_stream(v: Vehicle, msg) -> None:
+def _request_data_stream(v: CommandedVehicle, msg) -> None:
     v.telemetry.set_group_rate(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
 
 
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 9
 
 
-def _file_transfer(v: Vehicle, msg) -> None:
+def _file_transfer(v: CommandedVehicle, msg) -> None:
     """MAVLink FTP: not offered (no capability bit), so every request gets a NAK at once and
     a GCS such as MAVProxy falls back to PARAM_REQUEST_LIST without waiting for a timeout."""
     request = bytes(msg.payload)
@@ -307,7 +337,7 @@ _TARGETED = {
 }
 
 
-def handle_message(v: Vehicle, msg) -> None:
+def handle_message(v: CommandedVehicle, msg) -> None:
     """Act on one decoded message (anything unknown or not for us is only counted)."""
     kind = msg.get_type()
     handler = HANDLERS.get(kind)

@@ -19,7 +19,7 @@ from sitl.autopilot import Refusal
 from sitl.control import Setpoint
 
 if TYPE_CHECKING:
-    from sitl.vehicle import Vehicle
+    from sitl.vehicle_services import VehicleServices
 
 __all__ = [
     "RESTART_GAP_MS",
@@ -45,12 +45,12 @@ def _location(msg) -> tuple[float, float, float, int]:
     return msg.param5, msg.param6, msg.param7, mav.MAV_FRAME_GLOBAL
 
 
-def _refuse(v: Vehicle, result: int, text: str) -> int:
+def _refuse(v: VehicleServices, result: int, text: str) -> int:
     v.announce(4, text)
     return result
 
 
-def reposition(v: Vehicle, msg) -> int:
+def reposition(v: VehicleServices, msg) -> int:
     """DO_REPOSITION: fly to a global point in GUIDED (ArduCopter's
     handle_command_int_do_reposition).
 
@@ -95,7 +95,7 @@ def reposition(v: Vehicle, msg) -> int:
     return mav.MAV_RESULT_ACCEPTED
 
 
-def _held_yaw(v: Vehicle) -> float:
+def _held_yaw(v: VehicleServices) -> float:
     """The yaw GUIDED is holding (a CONDITION_YAW target survives a reposition), rad."""
     current = v.autopilot.mode.target if v.autopilot.mode.number == CopterMode.GUIDED else None
     if current is not None and current.yaw_rad is not None:
@@ -103,7 +103,7 @@ def _held_yaw(v: Vehicle) -> float:
     return v.autopilot.yaw
 
 
-def condition_yaw(v: Vehicle, msg) -> int:
+def condition_yaw(v: VehicleServices, msg) -> int:
     """CONDITION_YAW (ArduCopter's handle_MAV_CMD_CONDITION_YAW): param1 angle 0..360 deg,
     param2 rate deg/s, param3 direction (-1 ccw, 1 cw), param4 0 absolute (0 = north) or 1
     relative to the current heading (then param3 gives the sense; 0 counts as cw).

@@ -28,7 +28,7 @@ from sitl.autopilot import Refusal
 from sitl.autopilot.mission import MAX_ITEMS, ItemRejected, MissionItem, MissionState, make_item
 
 if TYPE_CHECKING:
-    from sitl.vehicle import Vehicle
+    from sitl.vehicle_services import VehicleServices
 
 __all__ = ["MISSION_HANDLERS", "MISSION_TARGETED", "MissionProtocol"]
 
@@ -67,7 +67,7 @@ class _Upload:
 class MissionProtocol:
     """The vehicle's mission endpoint: the AUTO mode's mission, kept in ``path`` (or memory)."""
 
-    def __init__(self, vehicle: Vehicle, path: Path | None) -> None:
+    def __init__(self, vehicle: VehicleServices, path: Path | None) -> None:
         self.v = vehicle
         self.auto = vehicle.autopilot.modes[CopterMode.AUTO]
         self.auto.origin = lambda: vehicle.origin

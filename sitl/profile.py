@@ -2,8 +2,9 @@
 
 ``--stock-arducopter`` makes the vehicle meet a ground station exactly where stock ArduCopter
 SITL would trip it up: no gas sensor (NAMED_VALUE_FLOAT is not a stream it knows), a long wait
-for the position estimate, no telemetry streams until asked (its SRx_* defaults are 0), and an
-EKF origin of its own where it boots (so every vehicle's LOCAL_POSITION_NED starts at 0, 0).
+for the position estimate, no telemetry streams until asked (its SRx_* defaults are 0), an
+EKF origin of its own where it boots (so every vehicle's LOCAL_POSITION_NED starts at 0, 0),
+and ArduCopter's parameter defaults where ours differ (FS_GCS_ENABLE 0: no GCS failsafe).
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ class Profile:
     own_origin : True: the EKF origin is where the vehicle boots, not the scenario's origin.
     not_ready_retry : True: arming refused only for the wait answers TEMPORARILY_REJECTED (a hint
         to retry); False: FAILED, as ArduCopter answers every refused arming.
+    stock_params : True: parameters default to ArduCopter's where ours differ
+        (sitl.autopilot.parameters, ``ParamSpec.stock_default``).
     """
 
     name: str
@@ -36,7 +39,8 @@ class Profile:
     streams_at_boot: bool
     own_origin: bool
     not_ready_retry: bool
+    stock_params: bool
 
 
-DEFAULT = Profile("plumefleet", 3.0, True, True, False, True)
-STOCK_ARDUCOPTER = Profile("stock ArduCopter", 25.0, False, False, True, False)
+DEFAULT = Profile("plumefleet", 3.0, True, True, False, True, False)
+STOCK_ARDUCOPTER = Profile("stock ArduCopter", 25.0, False, False, True, False, True)

@@ -10,7 +10,7 @@ from protocol.frames import geodetic_from_ned
 from protocol.mavlink import mavlink as mav
 from protocol.modes import CopterMode
 
-__all__ = ["DEFAULT_RATES_HZ", "STREAM_GROUPS", "Telemetry"]
+__all__ = ["DEFAULT_RATES_HZ", "STREAM_GROUPS", "Telemetry", "landed_state"]
 
 DEFAULT_RATES_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0,
@@ -265,16 +265,9 @@ class Telemetry:
         )  # fmt: skip
 
     def _build_extended_sys_state(self):
-        ap = self.vehicle.autopilot
-        if ap.landed:
-            state = mav.MAV_LANDED_STATE_ON_GROUND
-        elif ap.taking_off:
-            state = mav.MAV_LANDED_STATE_TAKEOFF
-        elif ap.mode.number == CopterMode.LAND:
-            state = mav.MAV_LANDED_STATE_LANDING
-        else:
-            state = mav.MAV_LANDED_STATE_IN_AIR
-        return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, state)
+        return mav.MAVLink_extended_sys_state_message(
+            mav.MAV_VTOL_STATE_UNDEFINED, landed_state(self.vehicle.autopilot)
+        )
 
     def _build_vfr_hud(self):
         ap = self.vehicle.autopilot
@@ -359,6 +352,18 @@ _POSITION_MODES = (
     CopterMode.GUIDED, CopterMode.AUTO, CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND,
     CopterMode.BRAKE,
 )  # fmt: skip
+
+
+def landed_state(ap) -> int:
+    """The MAV_LANDED_STATE of autopilot ``ap``: ON_GROUND while the plant rests on the ground
+    (its ground contact), else TAKEOFF during a take-off, LANDING in LAND, IN_AIR otherwise."""
+    if ap.landed:
+        return mav.MAV_LANDED_STATE_ON_GROUND
+    if ap.taking_off:
+        return mav.MAV_LANDED_STATE_TAKEOFF
+    if ap.mode.number == CopterMode.LAND:
+        return mav.MAV_LANDED_STATE_LANDING
+    return mav.MAV_LANDED_STATE_IN_AIR
 
 
 def sys_status_sensors(ap) -> tuple[int, int, int]:

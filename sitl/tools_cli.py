@@ -145,8 +145,8 @@ def add_plume_parser(sub: argparse._SubParsersAction) -> None:
 def _run_plume(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from protocol.plume import plume_from_section
     from protocol.scenario import ScenarioError, load_scenario
-    from sitl.environment import plume_from_section
 
     try:
         scenario = load_scenario(args.scenario)

@@ -33,21 +33,24 @@ from typing import TYPE_CHECKING
 from protocol.frames import geodetic_from_ned
 from protocol.mavlink import frame, new_codec
 from protocol.mavlink import mavlink as mav
+from protocol.plume import plume_from_section
 from protocol.scenario import Scenario
 from protocol.statustext import statustext_chunks
+from protocol.tlog import TRUTH_RATE_HZ
 from sitl.autopilot import Autopilot, ParamStore
 from sitl.command_repeats import CommandRepeats
 from sitl.commands import handle_message
-from sitl.environment import GasSensor, GustDisturbance, plume_from_section
+from sitl.environment import GasSensor, GustDisturbance
 from sitl.guided_commands import TargetRate, TargetStamps
 from sitl.link import Link
 from sitl.mission_protocol import MissionProtocol
 from sitl.profile import DEFAULT, Profile
 from sitl.simulation import NATIVE, Simulation
-from sitl.telemetry import Telemetry
+from sitl.telemetry import Telemetry, landed_state
 
 if TYPE_CHECKING:
     from sitl.lockstep import LockstepClient
+    from sitl.truth_log import TruthLog
 
 __all__ = ["Vehicle"]
 
@@ -64,7 +67,8 @@ DRAIN_TIMEOUT_S = 0.5  # lockstep: a message the ground station sent that has no
 
 
 class Vehicle:
-    """A simulated ArduCopter-like vehicle behind a MAVLink link.
+    """A simulated ArduCopter-like vehicle behind a MAVLink link; to its message handlers, a
+    :class:`sitl.commands.CommandedVehicle`.
 
     Parameters
     ----------
@@ -78,6 +82,8 @@ class Vehicle:
     signing_key : MAVLink 2 signing secret or None.
     profile : what the vehicle imitates (sitl.profile: our default, or stock ArduCopter, whose
         EKF origin is where it boots, so its local frame starts at the spawn point).
+    truth_log : where every frame sent and received and the true state go (``--tlog``,
+        sitl/truth_log.py), or None.
     """
 
     def __init__(
@@ -91,8 +97,10 @@ class Vehicle:
         seed: int = 0,
         signing_key: bytes | None = None,
         profile: Profile = DEFAULT,
+        truth_log: TruthLog | None = None,
     ) -> None:
         self.system_id = system_id
+        self.truth_log = truth_log
         self.link = link
         self.speedup = speedup
         self.profile = profile
@@ -111,6 +119,7 @@ class Vehicle:
                 "SIM_NOISE_ABS": scenario.sensor.noise_abs,
                 "SIM_PLUME_HZ": scenario.sensor.rate_hz,
             },
+            stock=profile.stock_params,
         )
         self.plume = plume_from_section(scenario.plume)
         self.seed = seed
@@ -119,6 +128,9 @@ class Vehicle:
         sim = Simulation(physics_rate_hz=self.params["SIM_RATE_HZ"],
                          initial_state=(*spawn_ned, *(0.0,) * 9))  # fmt: skip
         self.service_steps = max(1, round(SERVICE_S / sim.dt))
+        self.clock_offset_steps = 0  # the fleet's sim time minus ours, in steps (lockstep)
+        self._truth_every = max(1, round(1.0 / (TRUTH_RATE_HZ * sim.dt)))  # steps per sample
+        self._truth_next = self._truth_every  # the fleet step of the next truth sample
         self.autopilot = Autopilot(sim, self.params, self.announce, profile.position_ready_s)
         self.sensor = GasSensor(self.plume, seed=seed, response_s=scenario.sensor.response_s,
                                 threshold=scenario.sensor.threshold)  # fmt: skip
@@ -143,7 +155,10 @@ class Vehicle:
         """Encode one message (once, for every peer) and queue it on the link; it leaves at
         the end of the batch (:meth:`advance_to`) or of the loop's turn."""
         self.sent += 1
-        self.link.send(frame(msg, self.codec))
+        data = frame(msg, self.codec)
+        self.link.send(data)
+        if self.truth_log is not None:
+            self.truth_log.write(data)
 
     def announce(self, severity: int, text: str) -> None:
         """A STATUSTEXT to every peer (a text over 50 bytes in chunks, protocol/statustext.py)
@@ -222,6 +237,8 @@ class Vehicle:
                 self.counters["bad_data"] += 1
                 continue
             self.counters["messages"] += 1
+            if self.truth_log is not None:
+                self.truth_log.write(msg.get_msgbuf())
             try:
                 handle_message(self, msg)
             except Exception:  # a handler bug must not take the vehicle down
@@ -239,17 +256,34 @@ class Vehicle:
         due and flush the link (what the batch sent leaves together)."""
         ap = self.autopilot
         link = self.link
+        truth = self.truth_log
         target = math.floor(t_s / ap.sim.dt + 1e-6)
         while self.steps < target:
             n = min(target - self.steps, self.service_steps - self.steps % self.service_steps)
             ap.advance(n)
             self.steps += n
             if self.steps % self.service_steps == 0:
+                if truth is not None and self.steps + self.clock_offset_steps >= self._truth_next:
+                    self._sample_truth()
                 if read_link and link.readable():
                     self.receive()
                 self.missions.update()
                 self.send_due_telemetry()
                 link.flush()
+
+    def _sample_truth(self) -> None:
+        """The true state to the truth log at the fleet's sim time now; the next sample is
+        due at the next multiple of its interval on the fleet's clock, so that the vehicles
+        of a lockstep run sample at the same instants."""
+        ap = self.autopilot
+        step = self.steps + self.clock_offset_steps
+        self.truth_log.sample(step * ap.sim.dt, ap.sim.plant.state, self.origin, landed_state(ap))
+        self._truth_next = self._truth_step_after(step)
+
+    def _truth_step_after(self, step: int) -> int:
+        """The first fleet step after ``step`` on the truth log's grid (multiples of its
+        interval; the vehicle samples at the end of that batch)."""
+        return (step // self._truth_every + 1) * self._truth_every
 
     def run(self, lockstep: LockstepClient | None = None) -> None:
         """Fly until SIGINT/SIGTERM, free-running or on ``lockstep``'s grants."""
@@ -271,6 +305,10 @@ class Vehicle:
                 lockstep.close()
             self.link.flush()
             self.link.close()
+            if self.truth_log is not None:
+                self.truth_log.close()
+                if self.truth_log.failure:  # e.g. a full disk: the flight went on without it
+                    log.warning("sysid %d: %s", self.system_id, self.truth_log.failure)
 
     def _run_free(self) -> None:
         """Sim time at ``speedup`` x wall time (see the module docstring)."""
@@ -279,6 +317,8 @@ class Vehicle:
         sim0 = self.steps * dt
         last_lag_report = -LAG_REPORT_INTERVAL_S
         while not self._stop:
+            if self.truth_log is not None:
+                self.truth_log.tick()  # flushed within a second however slow sim time runs
             now = time.monotonic()
             target = sim0 + (now - wall0) * self.speedup
             behind_s = (target - self.steps * dt) / self.speedup
@@ -314,6 +354,8 @@ class Vehicle:
         while not self._stop:
             grant = clock.next_grant(HELLO_EVERY_S)
             if grant is None:
+                if self.truth_log is not None:
+                    self.truth_log.tick()  # flushed within a second while no grant comes
                 if offset is None:
                     self.receive()
                     self.link.flush()
@@ -321,6 +363,8 @@ class Vehicle:
                 continue
             if offset is None:
                 offset = round(grant.from_s / dt) - self.steps
+                self.clock_offset_steps = offset
+                self._truth_next = self._truth_step_after(self.steps + offset)
             self._drain(grant.sent)
             start = round(grant.from_s / dt) - offset  # several steps: sent noted after each
             per_step = round(grant.step_s / dt)

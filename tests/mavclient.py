@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
+import re
 import shutil
 import socket
 import subprocess
@@ -61,7 +62,7 @@ def pids_with_args(*needles: str) -> list[int]:
 
 def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
     """``plumefleet ARGS`` in a child process; returns the CompletedProcess (text)."""
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "plumefleet", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd)  # fmt: skip
 
 
@@ -347,3 +348,66 @@ class UdpRelay:
     def close(self) -> None:
         self._stop.set()
         self.sock.close()
+
+
+class PlumefleetRun:
+    """``plumefleet run --out OUT ARGS`` in a child process (cwd: the repository), its stderr
+    (progress lines, events) read line by line by a thread; always ended by :meth:`close`."""
+
+    def __init__(self, out: Path, *args: str) -> None:
+        self.out = out
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.cli", "run", "--out", str(out), *args],
+            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        self.lines: list[str] = []  # every stderr line read so far
+        self._new: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self._new.put(line)
+        self._new.put(None)
+
+    def until(self, pattern: str, timeout_s: float) -> re.Match:
+        """The match of the first stderr line from here on that matches ``pattern`` (a
+        regular expression); AssertionError with the last lines if none within ``timeout_s``
+        wall seconds or the process ended first."""
+        end = time.monotonic() + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            try:
+                line = self._new.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                self._new.put(None)  # ended: so says every later call too
+                break
+            self.lines.append(line)
+            if match := re.search(pattern, line):
+                return match
+        raise AssertionError(f"no line matching {pattern!r} within {timeout_s} s:\n"
+                             + "".join(self.lines[-40:]))  # fmt: skip
+
+    def vehicle_pids(self) -> dict[int, int]:
+        """The PID of each of the run's vehicle processes (``python -m sitl --sysid N ...``
+        naming OUT), by system id."""
+        pids = {}
+        for pid in pids_with_args("-m\0sitl\0", str(self.out)):
+            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            pids[int(args[args.index(b"--sysid") + 1])] = pid
+        return pids
+
+    def finish(self, timeout_s: float) -> tuple[int, str, str]:
+        """Wait for the run to end: (exit code, stdout, every stderr line)."""
+        self.proc.wait(timeout=timeout_s)
+        stdout = self.proc.stdout.read()
+        self._reader.join(timeout=10)
+        while not self._new.empty():
+            if (line := self._new.get_nowait()) is not None:
+                self.lines.append(line)
+        return self.proc.returncode, stdout, "".join(self.lines)
+
+    def close(self) -> None:
+        stop_process(self.proc)

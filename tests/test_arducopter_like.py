@@ -18,7 +18,7 @@ INT8, INT16, INT32 = mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_INT16, mav.MAV_
 REAL32 = mav.MAV_PARAM_TYPE_REAL32
 # ArduCopter's declarations (ArduPilot master): ArduCopter/Parameters.h (AP_Int16 sysid_this_mav,
 # sysid_my_gcs, land_speed; AP_Int32 rtl_altitude; AP_Int8 failsafe_gcs; ParametersG2 AP_Float
-# fs_gcs_timeout), libraries/AP_Vehicle/AP_MultiCopter.h (AP_Int16 angle_max),
+# fs_gcs_timeout, AP_Int32 fs_options), libraries/AP_Vehicle/AP_MultiCopter.h (AP_Int16 angle_max),
 # libraries/AC_WPNav/AC_WPNav.h (AP_Float _wp_speed_cms, _wp_speed_up_cms, _wp_speed_down_cms),
 # libraries/AC_Fence/AC_Fence.h (AP_Int8 _enabled, _action; AP_Float _circle_radius, _alt_max),
 # libraries/AP_BattMonitor/AP_BattMonitor_Params.h (AP_Int32 _pack_capacity, AP_Float
@@ -28,6 +28,7 @@ ARDUCOPTER_TYPES = {
     "WPNAV_SPEED": REAL32, "WPNAV_SPEED_UP": REAL32, "WPNAV_SPEED_DN": REAL32,
     "WPNAV_RADIUS": REAL32,
     "LAND_SPEED": INT16, "RTL_ALT": INT32, "FS_GCS_ENABLE": INT8, "FS_GCS_TIMEOUT": REAL32,
+    "FS_OPTIONS": INT32,
     "FENCE_ENABLE": INT8, "FENCE_ACTION": INT8, "FENCE_RADIUS": REAL32, "FENCE_ALT_MAX": REAL32,
     "BATT_CAPACITY": INT32, "BATT_CRT_MAH": REAL32,
     "SIM_RATE_HZ": INT16,  # ArduCopter SITL's own (libraries/SITL/SITL.h loop_rate_hz)
@@ -67,12 +68,15 @@ def test_every_parameter_carries_its_arducopter_type_and_ints_set_and_read_back(
             assert msg.param_type == {**ARDUCOPTER_TYPES, **ours}.get(name, REAL32), name
         assert params["SYSID_THISMAV"].param_value == 1.0  # the value cast to float
         assert params["RTL_ALT"].param_value == 1500.0
+        assert params["FS_GCS_ENABLE"].param_value == 5.0  # ours; ArduCopter's is 0 (below)
+        assert params["FS_OPTIONS"].param_value == 16.0  # ArduCopter's default
         # ints set with their own type, with REAL32 (ArduPilot ignores the sent type), and
         # a fraction (ArduPilot's cast); the answer always carries the parameter's own type
         for name, value, sent_type, stored in [
             ("LAND_SPEED", 75, INT16, 75.0),
             ("RTL_ALT", 2500, REAL32, 2500.0),
             ("FS_GCS_ENABLE", 1, INT8, 1.0),
+            ("FS_GCS_ENABLE", 7, INT8, 7.0),  # ArduCopter's 7: BRAKE, or LAND
             ("BATT_CAPACITY", 4321.7, INT32, 4321.0),
         ]:
             answer = set_param(gcs, name, value, sent_type)
@@ -83,6 +87,11 @@ def test_every_parameter_carries_its_arducopter_type_and_ints_set_and_read_back(
         answer = set_param(gcs, "ANGLE_MAX", 9000, INT16)
         assert (answer.param_value, answer.param_type) == (3000.0, INT16)
         assert gcs.statustext("outside") is not None
+        # so is an FS_GCS_ENABLE beyond ArduCopter's 0-7
+        for value in (8, -1):
+            answer = set_param(gcs, "FS_GCS_ENABLE", value, INT8)
+            assert (answer.param_value, answer.param_type) == (7.0, INT8)
+            assert gcs.statustext(f"FS_GCS_ENABLE: {value} is outside [0, 7]") is not None
 
 
 def mavsdk_health(status, home_seen: bool, local_seen: bool) -> tuple[bool, bool]:
@@ -167,6 +176,9 @@ def test_stock_vehicle_knows_no_gas_stream_and_has_its_own_origin(tmp_path):
         assert gcs.recv("NAMED_VALUE_FLOAT", 1) is None
         params = read_all_params(gcs)
         assert params["SYSID_THISMAV"].param_type == INT16
+        # ArduCopter's default: no GCS failsafe at all
+        assert (params["FS_GCS_ENABLE"].param_value, params["FS_GCS_ENABLE"].param_type) == (
+            0.0, INT8)  # fmt: skip
         # the EKF origin is where it boots: local position starts at 0, 0
         gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e5)
         here = gcs.recv("LOCAL_POSITION_NED", 10)

@@ -23,8 +23,8 @@ from gcs.live.rerun_output import RerunModeError, parse_rerun_mode
 from gcs.live.rerun_process import RerunProcess, log_batches, read_frames
 from gcs.live.zenoh_session import BusError, bus_config, open_session
 from protocol.bus import BusPayloadError, check_fleet_name, decode, encode, key_for
+from protocol.plume import plume_from_section
 from protocol.scenario import load_scenario, parse_scenario, scenario_to_dict
-from sitl.environment import plume_from_section
 
 STATE = {"t": 1.5, "sysid": 3, "position_ned": [1.0, 2.0, -20.0], "velocity_ned": [0, 0, 0],
          "attitude_rpy": [0.1, -0.2, 0.3], "armed": True, "mode": 4, "concentration": 0.0017,

@@ -1,5 +1,5 @@
 """The unsteady (filament) plume, the sensor's lag and threshold, and their scenario keys,
-against derivations made here independently of sitl/environment/filament.py."""
+against derivations made here independently of protocol/plume/filament.py."""
 
 import math
 import queue
@@ -15,8 +15,9 @@ from mavclient import ROOT, run_plumefleet, sitl_and_gcs
 from gcs.live.recording_reader import read_recording
 from gcs.live.rerun_logger import FILAMENT_RATE_HZ, RerunLogger
 from gcs.live.rerun_process import log_batches
+from protocol.plume import FilamentPlume, GaussianPlume, plume_from_section
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, scenario_to_dict
-from sitl.environment import FilamentPlume, GasSensor, GaussianPlume, plume_from_section
+from sitl.environment import GasSensor
 
 Q, U, H = 20.0, 3.0, 20.0
 
@@ -109,7 +110,7 @@ def test_same_field_whatever_the_sampling_order_instance_or_process():
     assert not np.array_equal(FilamentPlume(seed=4).concentration_at(pts, 50.0), forward[250])
     code = textwrap.dedent(f"""
         import numpy as np
-        from sitl.environment import FilamentPlume
+        from protocol.plume import FilamentPlume
         print(repr(float(FilamentPlume(seed=3).concentration_at(np.array({pts[1].tolist()}),
                                                                  {times[1234]}))))
     """)

@@ -141,8 +141,8 @@ def test_a_late_origin_is_waited_for_and_a_reason_is_never_a_stale_statustext(tm
     # vehicle 3 never sets its origin: dropped after the deadline; 1 and 2 get theirs late
     assert "vehicle 3: no GPS_GLOBAL_ORIGIN within 120 sim s (origin not set; request accepted)" \
         in err  # fmt: skip
-    assert "vehicle 1: parameter FS_GCS_TIMEOUT not answered; its GCS failsafe timeout is " \
-        "unknown" in err  # fmt: skip
+    assert "vehicle 1: parameter FS_GCS_TIMEOUT not set (no answer): its GCS failsafe is not " \
+        "known; flown without it" in err  # fmt: skip
     # GUIDED is refused with no STATUSTEXT: the reason is the result, not the old stream text
     _assert_failed(gcs, err, tmp_path / "out", "fewer than 2 vehicles left after GUIDED: "
                    "vehicle 1: mode 4 refused: MAV_RESULT_UNSUPPORTED; vehicle 2: mode 4 "

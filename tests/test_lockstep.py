@@ -1,10 +1,12 @@
-"""Lockstep (issue 10 items 1-3): ``plumefleet run --lockstep --speedup max`` with real sitl
-processes, MAVLink on 127.0.0.1 and the clock over zenoh. Two runs with one seed give the
-same samples.csv byte for byte and the same summary.json but for its wall-clock figures, the
-second with every round a single step and the vehicles' physics in Python alone
-(PLUMEFLEET_NATIVE=0: neither merged rounds nor the compiled batch may change a bit); a bus
-subscriber sees every vehicle answer every round at exactly the round's end; a vehicle
-killed in flight leaves the barrier and is judged lost in sim time."""
+"""Lockstep (issue 10 items 1-3, issue 20 item 3): ``plumefleet run --speedup max``
+(lockstep, run's default) with real sitl processes, MAVLink on 127.0.0.1 and the clock over
+zenoh. Two runs with one seed give the same samples.csv byte for byte and the same
+summary.json but for its wall-clock figures, the second with every round a single step and
+the vehicles' physics in Python alone (PLUMEFLEET_NATIVE=0: neither merged rounds nor the
+compiled batch may change a bit); a bus subscriber sees every vehicle answer every round at
+exactly the round's end; a vehicle killed in flight leaves the barrier and is judged lost in
+sim time; the barrier waits out a chain of wake-ups that never touch the clock before it
+grants the next round."""
 
 import json
 import math
@@ -20,8 +22,8 @@ import pytest
 import zenoh
 from mavclient import ROOT, pids_with_args, run_plumefleet, stop_process
 
+from gcs.flight.link_watch import HEARTBEAT_PERIOD_SIM_S, LOST_AFTER_HEARTBEATS
 from gcs.launcher import START_WATCH_WALL_S, free_tcp_port
-from gcs.link.link_loss import HEARTBEAT_PERIOD_SIM_S, LOST_AFTER_HEARTBEATS
 from protocol.bus import decode, joiner_config
 
 CONTROL_PERIOD_S = 1.0 / 500.0  # the vehicle's controller (sitl/control/gains.py rate_hz)
@@ -58,10 +60,10 @@ def _scenario(tmp_path, iterations: int, final_action: str = "land", min_iterati
 
 
 def _run_args(scenario, out, bus: str | None = None, speedup: str = "max") -> list[str]:
-    """``run --lockstep --speedup SPEEDUP`` of three drones on ``bus`` (default: a free
-    port)."""
+    """``run --speedup SPEEDUP`` (lockstep: the default) of three drones on ``bus`` (default:
+    a free port)."""
     bus = bus or f"tcp/127.0.0.1:{free_tcp_port()}"
-    return ["run", "--lockstep", "--speedup", speedup, "--drones", "3", "--seed", "7",
+    return ["run", "--speedup", speedup, "--drones", "3", "--seed", "7",
             "--scenario", str(scenario), "--rerun", "off", "--zenoh", bus,
             "--out", str(out)]  # fmt: skip
 
@@ -101,9 +103,12 @@ class ClockWatcher:
 
 
 def _comparable(summary: dict) -> dict:
-    """The summary without its wall-clock figures, and ``link_decode`` without the vehicle
-    URLs that key it (the launcher's free ports differ between runs)."""
+    """The summary without its wall-clock figures (the phases' wall stamps too), and
+    ``link_decode`` without the vehicle URLs that key it (the launcher's free ports differ
+    between runs)."""
     out = {k: v for k, v in summary.items() if k not in WALL_KEYS}
+    out["phases"] = [{k: v for k, v in phase.items() if k != "wall_unix_s"}
+                     for phase in summary.get("phases", [])]  # fmt: skip
     if "link_decode" in out:
         out["link_decode"] = list(out["link_decode"].values())
     out["clock"] = {k: v for k, v in summary["clock"].items()
@@ -234,10 +239,67 @@ def test_a_vehicle_killed_in_lockstep_leaves_the_barrier_and_is_lost_in_sim_time
         (["--lockstep", "--zenoh", "off"], "--lockstep runs its clock over the zenoh bus"),
     ],
 )
-def test_lockstep_arguments_that_cannot_work_are_one_line_and_exit_2(tmp_path, args, needle):
-    result = run_plumefleet("run", *args, "--rerun", "off", "--out", str(tmp_path), timeout=60)
+def test_gcs_lockstep_arguments_that_cannot_work_are_one_line_and_exit_2(tmp_path, args, needle):
+    # gcs is free-running unless --lockstep, and its own vehicles must be told the bus; run's
+    # clock arguments: tests/test_run_defaults.py
+    result = run_plumefleet("gcs", "--vehicle", "udpout:127.0.0.1:9", *args, "--rerun", "off",
+                            "--out", str(tmp_path), timeout=60)  # fmt: skip
     assert result.returncode == 2
     assert needle in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_the_barrier_settles_only_when_the_mission_has_nothing_left_to_run():
+    """A wake-up that runs through futures, events, ``asyncio.wait`` and ``gather`` (none of
+    them the clock's) before anything acts: the barrier's settle (gcs/link/lockstep.py, on
+    gcs/link/event_loop.py's counting loop) returns only once the last link has run."""
+    import asyncio
+
+    from gcs.link.clock import LockstepClock
+    from gcs.link.event_loop import run
+    from gcs.link.lockstep import LockstepAuthority, LockstepSettings
+
+    async def scenario() -> list[str]:
+        loop = asyncio.get_running_loop()
+        authority = LockstepAuthority(LockstepSettings(None, "default"), LockstepClock(), None, 0)
+        authority._loop = loop  # what start() checks and keeps, without a bus
+        message, ran = loop.create_future(), []
+        first, second = asyncio.Event(), asyncio.Event()
+
+        async def hop(name: str, wait, then) -> None:
+            await wait()
+            ran.append(name)
+            then()
+
+        async def waits_on_both() -> None:  # asyncio.wait's own callbacks, then a gather
+            await asyncio.wait([asyncio.ensure_future(second.wait())])
+            await asyncio.gather(asyncio.sleep(0), asyncio.sleep(0))
+            ran.append("last")
+
+        tasks = [asyncio.create_task(hop("a", lambda: message, first.set)),
+                 asyncio.create_task(hop("b", first.wait, second.set)),
+                 asyncio.create_task(waits_on_both())]  # fmt: skip
+        await authority._settle()
+        assert ran == []  # all asleep: nothing to run
+        message.set_result(None)  # a message delivered: the chain starts
+        await authority._settle()
+        done = list(ran)
+        await asyncio.gather(*tasks)
+        return done
+
+    assert run(scenario()) == ["a", "b", "last"]
+
+
+def test_the_lockstep_clock_needs_the_counting_event_loop():
+    import asyncio
+
+    from gcs.link.clock import LockstepClock
+    from gcs.link.lockstep import LockstepAuthority, LockstepSettings
+
+    async def start() -> None:
+        LockstepAuthority(LockstepSettings(None, "default"), LockstepClock(), None, 0).start()
+
+    with pytest.raises(TypeError, match=r"gcs\.link\.event_loop\.run"):
+        asyncio.run(start())
 
 
 class FakeWall:

@@ -28,14 +28,15 @@ from test_vehicle_loss import SIX, Lines
 
 from gcs.search.starts import start_positions
 from protocol.mavlink import mavlink as mav
+from protocol.plume import GaussianPlume
 from protocol.scenario import load_scenario
-from sitl.environment import GaussianPlume
 
 SPEEDUP = 5.0
 # The vehicles' GCS failsafe after 10 sim s without a GCS heartbeat (ArduCopter's default is
-# 5): at speedup 5 that is 2 wall s, so a busy test machine that stalls the proxies or the GCS
-# for a second does not land the fleet on top of the drop-outs under test.
-FS_GCS_TIMEOUT_S = 10.0
+# 5; set by the GCS at configure, `[mission] gcs_failsafe_timeout_s`): at speedup 5 that is 2
+# wall s, so a busy test machine that stalls the proxies or the GCS for a second does not
+# brake the fleet on top of the drop-outs under test.
+FAILSAFE = "[mission]\ngcs_failsafe_timeout_s = 10.0\n"
 # a drop-out: 12 sim s, past the GCS's loss window (LOST_AFTER_MIN_WALL_S, 1.5 wall s = 7.5
 # sim s here) and FS_GCS_TIMEOUT
 DARK_WALL_S = 2.4
@@ -43,11 +44,11 @@ GAP_WALL_S = 2.5  # bright time between two drop-outs
 LATE_DARK_WALL_S = 9.0  # 45 sim s: longer than a command's deadline (30 sim s) at configure
 # at least 60 iterations (12 wall s) of search, so that the swarm refines its best well
 # within 0.5 m whatever the losses cost it
-LOSSY_SCENARIO = SIX + "[convergence]\nmin_iterations = 60\n"
+LOSSY_SCENARIO = SIX + FAILSAFE + "[convergence]\nmin_iterations = 60\n"
 # room to converge after a round of drop-outs that takes much of the search, and at least 140
 # iterations: the late vehicle 6 (configured, armed, taken off through a lossy link) joins
 # (its take-back can meet its own drop-out of the round: then it needs 50-60 sim s)
-DROP_OUT_SCENARIO = SIX.replace("max_iterations = 120", "max_iterations = 250") + (
+DROP_OUT_SCENARIO = SIX.replace("max_iterations = 120", "max_iterations = 250") + FAILSAFE + (
     "[convergence]\nmin_iterations = 140\n")  # fmt: skip
 COUNTERS = re.compile(r"counters (\{.*\})")
 
@@ -152,9 +153,6 @@ def test_retried_and_duplicated_commands_run_once_and_late_setpoints_are_ignored
 
 def _fleet(tmp_path, scenario, n: int):
     starts = start_positions(load_scenario(str(scenario)), n, 0)
-    for sysid in range(1, n + 1):  # the file SitlProcess gives the vehicle
-        (tmp_path / f"params-{sysid}.json").write_text(
-            json.dumps({"FS_GCS_TIMEOUT": FS_GCS_TIMEOUT_S}))  # fmt: skip
     sitls = [SitlProcess(tmp_path, sysid=i + 1, speedup=SPEEDUP, extra=[
         "--scenario", str(scenario), f"--spawn={s[0]},{s[1]},0"])
         for i, s in enumerate(starts)]  # fmt: skip
@@ -302,13 +300,13 @@ def test_radio_drop_outs_on_lossy_links_vehicles_are_taken_back_and_all_land(tmp
     v6 = summary["vehicles"]["6"]
     assert v6["lost"] >= 1 and v6["rejoined_at_s"] and v6["samples"] > 0, v6
     failsafes = sum("GCS failsafe" in s.log.read_text() for s in sitls)
-    taken_back = len(re.findall(r"vehicle \d+ is back in (LAND|RTL)", text))
+    taken_back = len(re.findall(r"vehicle \d+ is back in (BRAKE|LAND|RTL)", text))
     rejoined = sum(len(v["rejoined_at_s"]) for v in summary["vehicles"].values())
     assert len(drop_outs.log) >= 5, drop_outs.log
     assert failsafes >= 1 and taken_back >= 1, (failsafes, taken_back, text[-3000:])
     retries = sum(v["command_retries"] for v in summary["vehicles"].values())
     print(f"drop-outs: {len(drop_outs.log)} ({DARK_WALL_S * SPEEDUP:.0f} sim s each, the first "
           f"{LATE_DARK_WALL_S * SPEEDUP:.0f}), {failsafes} vehicles ran their GCS failsafe, "
-          f"{taken_back} taken back from LAND/RTL, {rejoined} rejoins, {retries} command "
+          f"{taken_back} taken back from BRAKE/LAND/RTL, {rejoined} rejoins, {retries} command "
           f"retries, error {summary['error_m']:.3f} m, {summary['iterations']} iterations, "
           f"wall {summary['wall_time_s']:.0f} s, proxy {_proxy_figures(proxies)}")  # fmt: skip

@@ -145,7 +145,8 @@ def test_a_disk_that_fills_in_flight_is_one_event_and_the_mission_lands(tmp_path
         f"plumefleet run: error: summary.json: cannot write {out / 'summary.json'}: disk full"
     )
     rows = _read_samples(copy)
-    assert len(rows) > 100  # what fitted before the disk was full is kept
+    # what fitted before the disk was full is kept (the vehicles' truth logs share the disk)
+    assert len(rows) > 10
 
 
 def test_samples_csv_on_dev_full_is_one_event_and_the_summary_says_so(tmp_path, scenario):

@@ -44,3 +44,17 @@ def test_checks_refuse_with_a_reason():
     assert store.set("SIM_RATE_HZ", 1500) == 1500.0
     with pytest.raises(ParamError, match="not a whole multiple of 500"):
         store.set("SIM_RATE_HZ", 1200)
+
+
+def test_fs_gcs_enable_takes_arducopters_0_to_7_and_defaults_to_0_only_when_stock(tmp_path):
+    store = ParamStore(None)
+    assert store["FS_GCS_ENABLE"] == 5.0 and store["FS_OPTIONS"] == 16.0
+    assert store.set("FS_GCS_ENABLE", 7) == 7.0
+    for value in (8, -1):
+        with pytest.raises(ParamError, match=r"outside \[0, 7\]"):
+            store.set("FS_GCS_ENABLE", value)
+    assert ParamStore(None, stock=True)["FS_GCS_ENABLE"] == 0.0
+    # a user's PARAM_SET still wins over the stock default at the next boot
+    path = tmp_path / "params.json"
+    ParamStore(path, stock=True).set("FS_GCS_ENABLE", 7)
+    assert ParamStore(path, stock=True)["FS_GCS_ENABLE"] == 7.0

@@ -7,12 +7,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from gcs.link.landing import landing_spots
+from gcs.flight.landing import landing_spots
+from gcs.flight.separation import SeparationGuard
 from gcs.planners.pso import LEADER_SEARCH_FLOOR_M, ParticleSwarm, inertia, morse_repulsion
-from gcs.search.separation import SeparationGuard
 from gcs.search.source_fit import fit_source
-from protocol.scenario import PsoSection
-from sitl.environment import GaussianPlume
+from protocol.plume import GaussianPlume
+from protocol.scenario import PsoSection, load_scenario
 
 LO, HI = (1.0, -100.0, -100.0), (1.0, 100.0, -1.0)
 STARTS = np.array([[1, 70, -25], [1, 30, -50], [1, 40, -40], [1, 5, -45], [1, 10, -15],
@@ -150,70 +150,71 @@ def test_leader_search_radius_never_shrinks_below_the_placement_floor():
 def test_separation_is_recorded_from_fresh_positions_only():
     """A drone whose link went dark flies on: its last-heard position is no measure of how
     close the others come (real VehicleLinks fed LOCAL_POSITION_NED bytes, sim time set)."""
+    from gcs.flight.context import FlightContext
+    from gcs.flight.members import Particle
+    from gcs.flight.targets import POSITION_FRESH_SIM_S, TargetSender
     from gcs.link.clock import LockstepClock
-    from gcs.link.members import Particle
     from gcs.link.vehicle_link import VehicleLink
-    from gcs.search.search_loop import POSITION_FRESH_SIM_S, SearchLoop
     from protocol.mavlink import mavlink as mav
     from protocol.mavlink import new_codec
 
-    clock, ground = LockstepClock(), new_codec(255, 190)
+    clock, ground = LockstepClock(), new_codec(255, 190)  # speedup 1: the sim-time bound rules
     links = {s: VehicleLink(s, None, ("127.0.0.1", 1), ground, clock, (0.0, 0.0, 0.0))
              for s in (1, 2, 3)}  # fmt: skip
+    for link in links.values():
+        link.state.armed = True  # airborne: armed, landed state not ON_GROUND
 
     def heard(sysid: int, t_s: float, east: float) -> None:
         msg = mav.MAVLink_local_position_ned_message(round(1000 * t_s), 0.0, east, -20.0,
                                                      0.0, 0.0, 0.0)  # fmt: skip
         links[sysid].handle(ground.parse_buffer(msg.pack(new_codec(sysid, 1)))[0])
 
-    class Record:  # the parts of a Mission that SearchLoop._record_separation reads
-        min_separation = math.inf
-        clock = LockstepClock()  # speedup 1: the sim-time bound rules
+    particles = [Particle(v, (0.0, 0.0, -20.0)) for v in links.values()]
+    ctx = FlightContext(load_scenario("paper"), clock, None, "model", print, particles)
+    sender = TargetSender(ctx)
 
-        def record(self, particles: list) -> None:
-            positions = np.array([p.vehicle.position_ned for p in particles])
-            SearchLoop._record_separation(self, particles, positions)
+    def record() -> None:
+        sender._record(particles, np.array([p.vehicle.position_ned for p in particles]))
 
-    record, particles = Record(), [Particle(v, (0.0, 0.0, -20.0)) for v in links.values()]
     heard(3, 7.0, 0.1)  # vehicle 3 last heard 3 s ago, 0.1 m from where vehicle 1 is now
     clock.set_time(10.0)
     heard(1, 9.9, 0.0)
     heard(2, 9.9, 5.0)
     assert links[3].position_age_s() == pytest.approx(3.0)
     assert links[3].position_age_s() > POSITION_FRESH_SIM_S >= links[1].position_age_s()
-    record.record(particles)
-    assert record.min_separation == pytest.approx(5.0)
+    record()
+    assert sender.min_separation_m == pytest.approx(5.0)
     heard(3, 10.0, 2.0)  # heard again: counted
-    record.record(particles)
-    assert record.min_separation == pytest.approx(2.0)
+    record()
+    assert sender.min_separation_m == pytest.approx(2.0)
+    assert sender.closest_pair == (1, 3)
+    heard(2, 9.95, 1.0)  # heard now, whatever its own clock says: counted
+    assert links[2].position_heard_s() == 0.0
+    record()
+    assert sender.min_separation_m == pytest.approx(1.0)
 
 
 def test_a_search_loop_woken_periods_late_does_not_replay_the_missed_iterations():
     """Replayed back to back, missed periods would see no reading yet count towards the stall
     rule (a free-running search on a starved ground station ended early, 1 m off)."""
+    from gcs.flight.context import FlightContext
     from gcs.link.clock import LockstepClock
+    from gcs.search.record import SearchRecord
     from gcs.search.search_loop import SearchLoop
 
-    class Loop:  # the parts of a Mission that SearchLoop._next_iteration_s reads
-        def __init__(self) -> None:
-            self.scenario = SimpleNamespace(pso=PsoSection(period_s=0.5))
-            self.clock = LockstepClock()
-            self.events: list[str] = []
+    events: list[str] = []
+    scenario = SimpleNamespace(pso=PsoSection(period_s=0.5))
+    ctx = FlightContext(scenario, LockstepClock(), None, "model", events.append)
+    search = SearchLoop(ctx, None, None, SearchRecord(), None, seed=0)
 
-        def event(self, text: str) -> None:
-            self.events.append(text)
-
-    loop = Loop()
-    loop.clock.set_time(10.2)  # due at 10.0, woke 0.2 s late: the next one is due on time
-    assert SearchLoop._next_iteration_s(loop, 10.0) == 10.5
-    assert loop.events == []
-    loop.clock.set_time(10.5)  # exactly on time
-    assert SearchLoop._next_iteration_s(loop, 10.5) == 11.0
-    loop.clock.set_time(12.3)  # due at 11.0, woke 1.3 s late: 11.5 and 12.0 are not replayed
-    assert SearchLoop._next_iteration_s(loop, 11.0) == 12.5
-    assert loop.events == [
-        "search loop 1.3 sim s late: 2 planner period(s) folded into this iteration"
-    ]
+    ctx.clock.set_time(10.2)  # due at 10.0, woke 0.2 s late: the next one is due on time
+    assert search._next_iteration_s(10.0) == 10.5
+    assert events == []
+    ctx.clock.set_time(10.5)  # exactly on time
+    assert search._next_iteration_s(10.5) == 11.0
+    ctx.clock.set_time(12.3)  # due at 11.0, woke 1.3 s late: 11.5 and 12.0 are not replayed
+    assert search._next_iteration_s(11.0) == 12.5
+    assert events == ["search loop 1.3 sim s late: 2 planner period(s) folded into this iteration"]
 
 
 def test_guard_off_leaves_targets_alone():

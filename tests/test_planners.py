@@ -24,8 +24,8 @@ from gcs.planners.gradient import (
     quadratic_peak,
 )
 from gcs.planners.infotaxis import information_gain, profile_fit
+from protocol.plume import GaussianPlume
 from protocol.scenario import PLANNER_NAMES, load_scenario
-from sitl.environment import GaussianPlume
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -4,8 +4,9 @@ import math
 
 import pytest
 
+from protocol.plume import GaussianPlume, pasquill_gifford_sigmas, plume_from_section
 from protocol.scenario import load_scenario
-from sitl.environment import GasSensor, GaussianPlume, pasquill_gifford_sigmas, plume_from_section
+from sitl.environment import GasSensor
 
 PEAK = 20.0 / (2 * math.pi * 30.0 * 20.0 * 3.0)  # Q / (2 pi sy sz u), Table 4.6
 

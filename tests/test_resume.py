@@ -1,5 +1,6 @@
 """End to end (issue 11 item 3): the ground station killed with SIGKILL mid-search. Every drone
-runs its GCS-loss failsafe (LAND), lands and disarms inside the fence; samples.csv and
+runs its GCS-loss failsafe (LAND: the scenario's ``[mission] gcs_failsafe``, set by the GCS at
+configure, where the default is BRAKE), lands and disarms inside the fence; samples.csv and
 checkpoint.json are readable after the kill; ``plumefleet gcs --resume OUT`` takes the landed
 drones back (GUIDED, re-armed, taken off) and goes on with the search from the checkpoint's
 iteration to convergence. A corrupt checkpoint, or one of another scenario, is one line and
@@ -32,11 +33,14 @@ min_ned = [1.0, -40.0, -50.0]
 max_ned = [1.0, 40.0, -5.0]
 [pso]
 max_iterations = 150
+[mission]
+gcs_failsafe = "land"
+# 3 wall s at SPEEDUP: a GCS starved for a wall second on a busy machine is not lost
+gcs_failsafe_timeout_s = 15.0
 """
 ITERATION = re.compile(r"^iteration +(\d+)/")
 LAND = 9  # ArduCopter's LAND
 FENCE_RADIUS_M, FENCE_ALT_MAX_M = 300.0, 120.0  # the vehicle's defaults (sitl parameters)
-FS_GCS_TIMEOUT_S = 15.0  # sim s: 3 wall s at SPEEDUP
 PSO_PERIOD_S = 1.0  # [pso] period_s, the scenario's default
 
 
@@ -147,8 +151,6 @@ def killed_and_resumed(tmp_path_factory):
     scenario = tmp / "three.toml"
     scenario.write_text(THREE)
     spawns = spawn_args(scenario, 3)
-    for i in range(3):  # a GCS starved for a wall second on a busy machine is not "lost"
-        (tmp / f"params-{i + 1}.json").write_text(json.dumps({"FS_GCS_TIMEOUT": FS_GCS_TIMEOUT_S}))
     sitls = [
         SitlProcess(
             tmp, sysid=i + 1, speedup=SPEEDUP, extra=["--scenario", str(scenario), spawns[i]]

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from gcs.flight.separation import SeparationGuard
 from gcs.launcher import LaunchError, SitlFleet
 from gcs.link.clock import MissionClock
 from gcs.link.decode_stats import DecodeStats
@@ -16,7 +17,6 @@ from gcs.link.fleet import Fleet
 from gcs.link.frame_decoder import FrameDecoder
 from gcs.link.vehicle_link import streams_for
 from gcs.mission import Mission
-from gcs.search.separation import SeparationGuard
 from protocol.mavlink import mavlink as mav
 from protocol.mavlink import new_codec
 from protocol.scenario import load_scenario
@@ -215,13 +215,18 @@ class LateVehicle(asyncio.DatagramProtocol):
     """A vehicle that drops the first copy of every command (as a link losing the ACK, or an
     autopilot too busy to answer within the GCS's ACK timeout, would): it answers only a
     repeat (``confirmation`` > 0). Heart-beats once talked to; sends its EKF origin when asked
-    and FS_GCS_TIMEOUT as ArduCopter types it."""
+    and its GCS failsafe parameters and WPNAV_SPEED as ArduCopter types them (PARAM_SET is
+    answered at once: only commands are late)."""
 
     def __init__(self, sysid: int) -> None:
         self.codec = new_codec(sysid, 1)
         self.udp: asyncio.DatagramTransport | None = None
         self.peer = None
         self.copies: list[tuple[int, int]] = []  # (command, confirmation) of every copy
+        real32, int8 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8
+        self.params = {"FS_GCS_TIMEOUT": (5.0, real32), "FS_GCS_ENABLE": (0.0, int8),
+                       "WPNAV_SPEED": (500.0, real32),
+                       "FS_OPTIONS": (16.0, mav.MAV_PARAM_TYPE_INT32)}  # fmt: skip
 
     def connection_made(self, transport) -> None:
         self.udp = transport
@@ -233,9 +238,14 @@ class LateVehicle(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr) -> None:
         self.peer = addr
         for msg in self.codec.parse_buffer(data) or []:
-            if msg.get_type() == "PARAM_REQUEST_READ":
-                real32 = mav.MAV_PARAM_TYPE_REAL32
-                self.send(mav.MAVLink_param_value_message(b"FS_GCS_TIMEOUT", 5.0, real32, 1, 0))
+            if msg.get_type() == "PARAM_SET":  # stored as sent, echoed as ArduCopter does
+                self.params[msg.param_id] = (msg.param_value, msg.param_type)
+            if (
+                msg.get_type() in ("PARAM_SET", "PARAM_REQUEST_READ")
+                and msg.param_id in self.params
+            ):
+                value, kind = self.params[msg.param_id]
+                self.send(mav.MAVLink_param_value_message(msg.param_id.encode(), value, kind, 1, 0))
             if msg.get_type() != "COMMAND_LONG":
                 continue
             self.copies.append((msg.command, msg.confirmation))
@@ -277,7 +287,7 @@ def test_twelve_vehicles_configure_though_every_first_command_goes_unanswered(tm
         await fleet.open(urls)
         try:
             await mission._connect()
-            await mission._configure()
+            await mission.takeoff.configure()
         finally:
             fleet.close()
             for task in tasks:

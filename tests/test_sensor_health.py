@@ -7,7 +7,8 @@ import pytest
 
 from gcs.link.vehicle_link import GasSample
 from gcs.search.sensor_health import SensorHealth
-from sitl.environment import GasSensor, GaussianPlume
+from protocol.plume import GaussianPlume
+from sitl.environment import GasSensor
 from sitl.environment.sensor import NEGATIVE_OFFSET
 
 PLUME = GaussianPlume(q=1.0, wind_speed=2.0, source_ned=(0.0, 0.0, 0.0), stack_height=10.0)

@@ -17,8 +17,8 @@ import pytest
 
 from gcs.planners.pso import ParticleSwarm
 from gcs.search.source_fit import average_by_location, downwind_directions, fit_source
+from protocol.plume import GaussianPlume, plume_from_section
 from protocol.scenario import ScenarioError, load_scenario, parse_scenario, scenario_to_dict
-from sitl.environment.plume import GaussianPlume, plume_from_section
 
 PAPER = load_scenario("paper")
 LO, HI = PAPER.search.min_ned, PAPER.search.max_ned

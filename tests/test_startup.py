@@ -26,11 +26,12 @@ SPEEDUP = 4.0
 WAKE_PERIOD_S = 0.1  # as the ground station heart-beats a vehicle not heard yet
 
 
-def _start_run(out, drones: int) -> tuple[subprocess.Popen, Lines, dict[int, int]]:
-    """``plumefleet run`` of the paper scenario, no live outputs, stderr read by a Lines, once
-    the GCS has heard its ``drones`` vehicles; with their pids. The caller stops the run."""
+def _start_run(out, drones: int, *clock: str) -> tuple[subprocess.Popen, Lines, dict[int, int]]:
+    """``plumefleet run`` of the paper scenario, no live outputs (lockstep, or ``clock``'s
+    ``--free-running``), stderr read by a Lines, once the GCS has heard its ``drones``
+    vehicles; with their pids. The caller stops the run."""
     run = subprocess.Popen(
-        [sys.executable, "-m", "gcs.cli", "run", "--drones", str(drones),
+        [sys.executable, "-m", "gcs.cli", "run", "--drones", str(drones), *clock,
          "--speedup", str(SPEEDUP), "--rerun", "off", "--zenoh", "off", "--out", str(out)],
         cwd=ROOT, stderr=subprocess.PIPE, text=True)  # fmt: skip
     lines = Lines(run.stderr)
@@ -88,8 +89,10 @@ def test_the_start_watch_ends_once_the_ground_station_has_heard_every_vehicle(tm
 def test_a_vehicle_killed_after_it_was_heard_is_the_missions_loss_not_a_start_failure(tmp_path):
     # end to end; the old 5 s watch failed this whenever the vehicles were heard within 5 s
     # of the flight's start (on a quiet machine about 1-2 s; not always on a loaded one)
+    # free-running: the loss is judged by heartbeats missing in the vehicles' time (lockstep's
+    # barrier first waits for a silent member: tests/test_lockstep.py)
     out = tmp_path / "out"
-    run, lines, pids = _start_run(out, drones=3)
+    run, lines, pids = _start_run(out, 3, "--free-running")
     try:
         os.kill(pids[3], signal.SIGKILL)  # well within the 5 s start watch of old
         # the mission's own handling names it (lost, or its setup step unanswered)
@@ -109,6 +112,8 @@ def test_a_vehicle_killed_after_it_was_heard_is_the_missions_loss_not_a_start_fa
 
 
 def test_the_vehicles_die_with_the_launcher(tmp_path):
+    # lockstep (run's default, here on its private clock session): the vehicles waiting for
+    # the clock's next grant stop too
     out = tmp_path / "out"
     run, _lines, _pids = _start_run(out, drones=2)
     try:

@@ -15,7 +15,7 @@ import time
 import pytest
 from mavclient import ROOT, SitlProcess, UdpRelay, stop_process
 
-from gcs.link.link_loss import HEARTBEAT_PERIOD_SIM_S
+from gcs.flight.link_watch import HEARTBEAT_PERIOD_SIM_S
 from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
@@ -176,7 +176,9 @@ def test_two_killed_drones_are_lost_one_restarted_rejoins_and_four_converge(tmp_
 @pytest.mark.timeout(900)
 def test_a_drone_whose_gcs_failsafe_ran_is_taken_back_into_guided(tmp_path):
     """A radio drop-out longer than FS_GCS_TIMEOUT (5 s): the drone is lost, runs its GCS
-    failsafe (LAND); when its link returns it is put back in GUIDED and rejoins."""
+    failsafe (BRAKE, set by the GCS at configure: it stops and holds where it is); when its
+    link returns it is put back in GUIDED where it stands and rejoins, with no landing and no
+    climb."""
     scenario = tmp_path / "six.toml"
     scenario.write_text(SIX.replace(", [1.0, 30.0, -10.0], [1.0, -5.0, -42.0]]", "]"))
     starts = start_positions(load_scenario(str(scenario)), 4, 0)
@@ -205,8 +207,9 @@ def test_a_drone_whose_gcs_failsafe_ran_is_taken_back_into_guided(tmp_path):
         for s in sitls:
             s.close()
     text = "".join(lines.text)
-    assert "is back in LAND, armed: taking it back" in back, back
+    assert "is back in BRAKE, armed: taking it back" in back, back
     assert "GCS failsafe" in sitls[2].log.read_text()
+    assert "vehicle 3 re-armed" not in text and "vehicle 3 taken off" not in text
     summary = json.loads((out / "summary.json").read_text())
     assert gcs.returncode == 0 and summary["converged"] is True, text[-3000:]
     v3 = summary["vehicles"]["3"]

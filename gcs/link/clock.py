@@ -1,5 +1,6 @@
-"""The GCS's sim time, read from the vehicles' own clocks (free-running) or set by the
-lockstep barrier (``--lockstep``).
+"""The GCS's sim time, read from the vehicles' own clocks (free-running: ``run
+--free-running``, ``gcs``) or set by the lockstep barrier (``run``'s default, ``gcs
+--lockstep``).
 
 Both clocks offer one interface to the mission and the links: ``now()`` (sim s),
 ``sleep(sim_s)``, and a second time base, ``wall()``, with ``wait_for`` and ``pause`` on it,

@@ -1,4 +1,5 @@
-"""The lockstep clock's authority, hosted by the ground station (``--lockstep``).
+"""The lockstep clock's authority, hosted by the ground station (``plumefleet run``'s
+default, ``plumefleet gcs --lockstep``).
 
 One clock for the whole fleet: the authority grants every vehicle the next ``step_s`` of sim
 time on ``plumefleet/<fleet>/clock/grant``, waits until each member of the barrier has
@@ -6,9 +7,10 @@ answered on ``clock/ready/<sysid>`` (payloads: protocol/bus.py), then until the 
 station holds every MAVLink message each said it sent, hands those messages to the fleet in
 sysid order (each vehicle's in the order they came), sets the mission's sim time to the
 round's end (gcs/link/clock.py LockstepClock), wakes what is due, lets the mission run until
-nothing is runnable, and grants the next round. So no vehicle runs ahead, the fleet goes as
-fast as its slowest member (``--speedup max``) or at the pace asked for, and what the
-mission sees and sends depends on nothing but the messages, never on wall time.
+nothing is runnable (gcs/link/event_loop.py counts what the loop was asked to run), and
+grants the next round. So no vehicle runs ahead, the fleet goes as fast as its slowest member
+(``--speedup max``) or at the pace asked for, and what the mission sees and sends depends on
+nothing but the messages, never on wall time.
 
 A round is one ``step_s`` while the mission waits on a message (an acknowledgement, a
 parameter; LockstepClock.open_waits) or has not chosen its vehicles yet; otherwise it is
@@ -39,6 +41,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from gcs.link.event_loop import CountingEventLoop
 from protocol.bus import BusPayloadError, decode, encode, key_for
 
 if TYPE_CHECKING:
@@ -63,13 +66,18 @@ MAX_SETTLE_PASSES = 10_000  # event-loop passes the mission may take after a rou
 
 @dataclass(frozen=True)
 class LockstepSettings:
-    """What ``--lockstep`` sets up: the open zenoh session (the bus's), the fleet name,
-    sim seconds per round, and the pace (``--speedup``; ``math.inf`` for ``max``)."""
+    """What lockstep sets up: the open zenoh session (the bus's, or the clock's own), the
+    fleet name, sim seconds per round, the pace (``--speedup``; ``math.inf`` for ``max``)
+    and the monotonic wall time sim time 0 is paced from (None: the first round's end;
+    ``plumefleet run`` gives the moment it started its vehicles, so that, as with vehicles
+    whose own clocks start when they boot, the ground station's start-up counts against the
+    pace: the first rounds catch it up at full speed)."""
 
     session: zenoh.Session
     fleet: str
     step_s: float = DEFAULT_STEP_S
     pace: float = math.inf
+    paced_from_wall: float | None = None
 
 
 @dataclass
@@ -127,15 +135,21 @@ class LockstepAuthority:
         self._seq = 0
         self._sent_base: dict[int, int] = {}  # sysid: sent to it that it never received
         self._sent_at_grant: dict[Any, Counter] = {}  # transport: its sent_to at the last grant
-        self._paced_from: float | None = None  # wall (monotonic) of round 1: pacing's origin
+        self._paced_from = settings.paced_from_wall  # wall (monotonic): pacing's origin
         self._task: asyncio.Task | None = None
+        self._loop: CountingEventLoop | None = None
         self._subscriber: Any = None
         self._publisher: Any = None
 
     # -- wiring ------------------------------------------------------------------------------
     def start(self) -> None:
-        """Hold the fleet's messages, subscribe to the answers, run the rounds (a task)."""
+        """Hold the fleet's messages, subscribe to the answers, run the rounds (a task).
+        The running loop must be a CountingEventLoop (gcs.link.event_loop.run): the rounds
+        read its count to know when the mission has nothing left to run."""
         loop = asyncio.get_running_loop()
+        if not isinstance(loop, CountingEventLoop):
+            raise TypeError("the lockstep clock runs on gcs.link.event_loop.run's event loop")
+        self._loop = loop
         self.fleet.inbox = self._hold
         fleet = self.settings.fleet
 
@@ -286,11 +300,10 @@ class LockstepAuthority:
         """The ends of the steps the next round grants (sim s, to 9 places): one step while
         the mission waits on a message or has not chosen its vehicles; else steps up to the
         first end at or past the next deadline (where LockstepClock.wake_due would wake it
-        after single steps), at most MERGE_MAX_S. (Single steps too on an event loop whose
-        ready queue cannot be read: an early wake could not be seen.)"""
+        after single steps), at most MERGE_MAX_S."""
         step = self.settings.step_s
         ends = [round(from_s + step, 9)]
-        if self.clock.open_waits or self.fleet.members is None or _ready_queue() is None:
+        if self.clock.open_waits or self.fleet.members is None:
             return ends
         limit = min(self.clock.next_wake_s(), from_s + MERGE_MAX_S) - 1e-9
         while ends[-1] < limit:
@@ -359,6 +372,7 @@ class LockstepAuthority:
         last = len(ends) - 1
         for step, t_s in enumerate(ends):
             self.clock.set_time(t_s)
+            scheduled = self._loop.scheduled
             for sysid in sorted(self._held):
                 queue = self._held[sysid]
                 n = len(queue)
@@ -374,7 +388,7 @@ class LockstepAuthority:
                     except Exception:  # one bad message must not stop the clock
                         log.exception("lockstep: vehicle %d: %s not handled", sysid,
                                       msg.get_type())  # fmt: skip
-            if step < last and _ready_queue():  # let it run now; did the mission act?
+            if step < last and self._loop.scheduled != scheduled:  # did a message wake it?
                 sent = self._sent_total()
                 await self._settle()
                 if self._sent_total() != sent or self.clock.next_wake_s() < ends[-1] - 1e-9:
@@ -386,17 +400,20 @@ class LockstepAuthority:
         return sum(t.sent_to.total() for t in self.fleet.transports)
 
     async def _settle(self) -> None:
-        """Let the mission run until nothing on the event loop is runnable (only then is
-        everything it sends for this round sent); a loop without a readable ready queue
-        (see :func:`_ready_queue`) gets a fixed number of passes."""
-        ready = _ready_queue()
-        for _ in range(MAX_SETTLE_PASSES if ready is not None else 100):
-            await asyncio.sleep(0)
-            if ready is not None and not ready:
+        """Let the mission run until it has nothing left to run (only then is everything
+        it sends for this round sent): until a pass of the event loop in which nothing but
+        this task's own yield was scheduled (gcs/link/event_loop.py; every callback that was
+        ready ran before that yield came round); at most MAX_SETTLE_PASSES passes."""
+        loop = self._loop
+        for _ in range(MAX_SETTLE_PASSES):
+            before = loop.scheduled
+            await asyncio.sleep(0)  # one call_soon: this task's next step
+            if loop.scheduled - before <= 1:
                 return
 
     async def _pace(self, until_s: float) -> None:
-        """``--speedup K``: no faster than K sim seconds per wall second."""
+        """``--speedup K``: no faster than K sim seconds per wall second since the pace's
+        origin (LockstepSettings.paced_from_wall, else the first round's end)."""
         pace = self.settings.pace
         if not math.isfinite(pace):
             return
@@ -406,9 +423,3 @@ class LockstepAuthority:
         ahead = self._paced_from + until_s / pace - now
         if ahead > 0.0:
             await asyncio.sleep(ahead)
-
-
-def _ready_queue() -> Any:
-    """The running event loop's queue of callbacks ready to run (CPython's
-    BaseEventLoop._ready, a deque), or None on a loop without one."""
-    return getattr(asyncio.get_running_loop(), "_ready", None)

@@ -14,7 +14,7 @@ from typing import Any
 
 from protocol.mavlink import mavlink as mav
 
-__all__ = ["encodes_bytewise", "param_value_as_float"]
+__all__ = ["encodes_bytewise", "param_value_as_float", "param_value_for_wire"]
 
 _BYTEWISE_FORMATS = {  # the value's type -> struct format of its bytes (little endian)
     mav.MAV_PARAM_TYPE_UINT8: "<B",
@@ -62,3 +62,17 @@ def param_value_as_float(msg: Any, bytewise: bool) -> float:
         raise ValueError(f"parameter type {msg.param_type} cannot be sent bytewise")
     raw = _value_bytes(msg)
     return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+
+
+def param_value_for_wire(value: float, param_type: int, bytewise: bool) -> float:
+    """The ``param_value`` field that carries ``value`` of ``param_type`` (MAV_PARAM_TYPE) to
+    a vehicle in PARAM_SET, encoded as it decodes (the inverse of
+    :func:`param_value_as_float`). Raises ValueError for a type that cannot go bytewise."""
+    if not bytewise:
+        return float(value)
+    fmt = _BYTEWISE_FORMATS.get(param_type)
+    if fmt is None:
+        raise ValueError(f"parameter type {param_type} cannot be sent bytewise")
+    number = float(value) if param_type == mav.MAV_PARAM_TYPE_REAL32 else int(value)
+    raw = struct.pack(fmt, number).ljust(4, b"\x00")
+    return struct.unpack("<f", raw)[0]

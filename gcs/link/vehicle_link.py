@@ -21,7 +21,7 @@ from typing import Any
 from gcs.link.clock import MissionClock
 from gcs.link.command_acks import ACK_TIMEOUT_WALL_S, AUTOPILOT_COMPONENT, CommandAcks
 from gcs.link.link_budget import BudgetPlan, TargetPacer
-from gcs.link.param_codec import encodes_bytewise, param_value_as_float
+from gcs.link.param_codec import encodes_bytewise, param_value_as_float, param_value_for_wire
 from gcs.link.reading_placement import Placed, ReadingPlacer
 from gcs.link.transport import Address, Transport
 from protocol.frames import ned_from_geodetic
@@ -108,6 +108,7 @@ class VehicleState:
     position_local: tuple[float, float, float] | None = None
     velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     position_t: float = 0.0
+    position_wall: float = -math.inf  # when it arrived, on the clock's wall() base
     attitude_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     attitude_t: float = 0.0
     rotor_speeds: tuple[float, ...] = ()
@@ -208,6 +209,7 @@ class VehicleLink:
             if st.position_t - REBOOT_GAP_S < t < st.position_t:
                 return  # overtaken on the way by a newer one
             st.position_local, st.velocity_ned, st.position_t = local, velocity, t
+            st.position_wall = self.clock.wall()
             if st.position_t + 1.0 / self.sensor_rate_hz < self._model_next_t:
                 self._model_next_t = st.position_t  # its clock went back: it rebooted
             if self.sensor_model is not None and st.position_t >= self._model_next_t:
@@ -291,6 +293,13 @@ class VehicleLink:
         if self.state.position_local is None:
             return math.inf
         return self.clock.now() - self.clock.mission_time(self.sysid, self.state.position_t)
+
+    def position_heard_s(self) -> float:
+        """Sim seconds since the latest position arrived (the clock's ``wall()`` base times
+        its speedup): how long the vehicle has flown unseen. Unlike
+        :meth:`position_age_s` it does not grow for a vehicle whose own clock fell behind
+        the fleet's (stopped for a while, it runs on from where it stood)."""
+        return (self.clock.wall() - self.state.position_wall) * self.clock.speedup
 
     def alive(self, timeout_wall_s: float) -> bool:
         """Heard a heartbeat within ``timeout_wall_s`` wall seconds."""
@@ -464,18 +473,38 @@ class VehicleLink:
         """A parameter's value as a float, whatever its type and the vehicle's encoding
         (see gcs/link/param_codec.py); raises CommandFailed when it is never answered (a stock
         autopilot ignores names it does not have)."""
+        request = mav.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1)
+        return await self._param_answer(name, request, "not answered", timeout_wall_s)
+
+    async def set_param(self, name: str, value: float, param_type: int,
+                        timeout_wall_s: float = 2.0) -> float:  # fmt: skip
+        """PARAM_SET ``name`` to ``value`` (of MAV_PARAM_TYPE ``param_type``, encoded as the
+        vehicle decodes) and return the value its PARAM_VALUE answer says it now holds
+        (which may differ: a vehicle clamps or refuses); CommandFailed when unanswered."""
+        bytewise = encodes_bytewise(self.state.capabilities, self.state.autopilot)
+        try:
+            wire = param_value_for_wire(value, param_type, bytewise)
+        except ValueError as exc:
+            raise CommandFailed(f"vehicle {self.sysid}: {name}: {exc}") from None
+        request = mav.MAVLink_param_set_message(self.sysid, 1, name.encode(), wire, param_type)
+        return await self._param_answer(name, request, "not set (no answer)", timeout_wall_s)
+
+    async def _param_answer(self, name: str, request: Any, failed: str,
+                            timeout_wall_s: float) -> float:  # fmt: skip
+        """Send ``request`` (up to COMMAND_RETRIES more times) until a PARAM_VALUE of
+        ``name`` answers; its value, or CommandFailed saying ``failed``."""
         fut = asyncio.get_running_loop().create_future()
         self._params[name] = fut
         try:
             for _ in range(COMMAND_RETRIES + 1):
-                self.send(mav.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1))
+                self.send(request)
                 try:
                     return await self.clock.wait_for(asyncio.shield(fut), timeout_wall_s)
                 except TimeoutError:
                     continue
         finally:
             self._params.pop(name, None)
-        raise CommandFailed(f"vehicle {self.sysid}: parameter {name} not answered")
+        raise CommandFailed(f"vehicle {self.sysid}: parameter {name} {failed}")
 
     async def set_mode(self, mode: int) -> None:
         await self.command_ok(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,

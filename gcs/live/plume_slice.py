@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.plume import plume_from_section
 from protocol.scenario import Scenario
-from sitl.environment import plume_from_section
 
 __all__ = ["PlumeSlice", "colour_ramp", "plume_slice"]
 

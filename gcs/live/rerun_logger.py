@@ -40,8 +40,8 @@ import rerun as rr
 
 from gcs.live.plume_slice import colour_ramp, plume_slice
 from gcs.live.rerun_blueprint import default_blueprint
+from protocol.plume import FilamentPlume, plume_from_section
 from protocol.scenario import ScenarioError, parse_scenario
-from sitl.environment import FilamentPlume, plume_from_section
 
 __all__ = ["RerunLogger", "quaternion_xyzw"]
 

@@ -187,7 +187,11 @@ def record_batches(mode: RerunMode, rrd_path: Path, recording_id: str,
     from gcs.live.rerun_logger import RerunLogger
     from gcs.live.rerun_output import open_recording
 
-    rec = open_recording(mode, rrd_path, recording_id)
+    try:
+        rec = open_recording(mode, rrd_path, recording_id)
+    except RuntimeError as exc:  # its file writer failed at once (a full disk): no recording
+        log.warning("%s is incomplete: %s", rrd_path, exc)
+        return
     live = mode.kind in ("connect", "serve")  # someone watches: small, frequent chunks
     try:
         log_batches(batches, RerunLogger(rec, flush_s=0.25 if live else 2.0))

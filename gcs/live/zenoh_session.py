@@ -9,7 +9,9 @@ ground station is there. With ``connect:`` anyone, the ground station too, joins
 that endpoint as a zenoh client (protocol/bus.py joiner_config) and listens on nothing: the
 form for a zenoh router (``plumefleet router``, gcs/live/zenoh_router.py) that the ground
 station and its vehicles all connect to, e.g. on two hosts. A client cannot open before
-something listens there, so :func:`open_session` retries for up to JOIN_WAIT_WALL_S.
+something listens there, so :func:`open_session` retries for up to JOIN_WAIT_WALL_S. A
+launcher holds the port its ground station will listen on from before its vehicles start
+(:func:`hold_listen_port`, :class:`HeldPort`; gcs/live/run_endpoints.py).
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ import zenoh
 
 from protocol.bus import CONNECT_PREFIX, joiner_config
 
-__all__ = ["JOIN_WAIT_WALL_S", "BusError", "bus_config", "check_endpoint", "check_listen_port",
-           "open_config", "open_session"]  # fmt: skip
+__all__ = ["JOIN_WAIT_WALL_S", "BusError", "HeldPort", "bus_config", "check_endpoint",
+           "hold_free_port", "hold_listen_port", "open_config", "open_session"]  # fmt: skip
 
 JOIN_WAIT_WALL_S = 15.0  # the most a client waits for something to listen at its endpoint
 _JOIN_RETRY_WALL_S = 0.25
@@ -108,24 +110,60 @@ def _port_taken(spec: str) -> BusError:
     )
 
 
-def check_listen_port(spec: str) -> None:
-    """For a plain ``tcp/HOST:PORT`` spec (one the ground station listens on), raise the
-    open's own "port is taken" BusError now if HOST:PORT cannot be bound, so a launcher can
-    refuse before it starts anything (a bad port is check_endpoint's BusError). Other specs
-    (off, ``connect:``, config files) pass. Binding without SO_REUSEADDR fails as zenoh's
-    listener does, also on a port in TIME_WAIT."""
+class HeldPort:
+    """A TCP port kept bound (not listening) until zenoh is about to listen on it: nobody
+    else can bind it meanwhile (another run's check, its zenoh listener), and a vehicle that
+    connects early is refused as by a closed port, so it retries."""
+
+    def __init__(self, endpoint: str, sock: socket.socket) -> None:
+        self.endpoint = endpoint  # tcp/HOST:PORT of the port held
+        self._sock = sock
+
+    def release(self) -> None:
+        """Let the port go (just before zenoh binds it)."""
+        self._sock.close()
+
+
+def _held(host: str, port: int) -> HeldPort:
+    """HOST:PORT (HOST as written in an endpoint, an IPv6 one in brackets; PORT 0: the
+    kernel's choice of a free one) bound and held; raises OSError when it cannot be bound."""
+    address = host.strip("[]")
+    sock = socket.socket(socket.AF_INET6 if ":" in address else socket.AF_INET)
+    try:
+        sock.bind((address, port))
+    except OSError:
+        sock.close()
+        raise
+    return HeldPort(f"tcp/{host}:{sock.getsockname()[1]}", sock)
+
+
+def hold_listen_port(spec: str, fallback: bool = False) -> HeldPort | None:
+    """For a plain ``tcp/HOST:PORT`` spec (one the ground station listens on), bind HOST:PORT
+    and hold it, so a launcher can refuse before it starts anything and no other process
+    takes the port before the ground station listens. Binding without SO_REUSEADDR fails as
+    zenoh's listener does, also on a port in TIME_WAIT: then the open's own "port is taken"
+    BusError, or with ``fallback`` a free port on HOST, the kernel's choice, held the same
+    (the result's endpoint says which). A bad port is check_endpoint's BusError. Other specs
+    (off, ``connect:``, config files) and addresses this host cannot bind (zenoh says why
+    when it opens) hold nothing: None."""
     match = _ENDPOINT.fullmatch(spec)
     if match is None or match[1] != "tcp":
-        return
+        return None
     check_endpoint(spec)
-    host = match[2].strip("[]")
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as probe:
-        try:
-            probe.bind((host, int(match[3])))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise _port_taken(spec) from None
+    try:
+        return _held(match[2], int(match[3]))
+    except OSError as exc:
+        if exc.errno != errno.EADDRINUSE:
+            return None
+    if not fallback:
+        raise _port_taken(spec)
+    return _held(match[2], 0)
+
+
+def hold_free_port() -> HeldPort:
+    """A free TCP port on 127.0.0.1, held (:class:`HeldPort`): for a bus private to one run,
+    e.g. the lockstep clock's when the fleet bus is off."""
+    return _held("127.0.0.1", 0)
 
 
 def open_config(

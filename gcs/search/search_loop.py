@@ -1,200 +1,222 @@
-"""The search loop: one planner step per ``period_s`` of sim time, the guard in between.
+"""The search phase: one planner step per ``period_s`` of sim time, the links judged in between.
 
-:class:`SearchLoop` is a part of :class:`gcs.mission.Mission` (a mixin over its ``scenario``,
-``fleet``, ``clock``, ``sensor``, ``particles``, ``samples_writer``, ``listeners``, ``progress``
-and ``event``). Each period it drains the drones' samples into samples.csv and the planner's
+:class:`SearchLoop` is given the flight phases' view (gcs/flight/context.py), the link watch,
+the sender, the search's record (gcs/search/record.py) and the mission's outputs
+(:class:`SearchOutputs`: samples.csv, the listeners, the checkpoint, the progress line). Each
+period it drains the drones' samples into samples.csv and the planner's
 :class:`~gcs.planners.Observation` (a faulty gas sensor's left out, gcs/search/sensor_health.py),
-steps the planner, checks the stop rules (gcs/planners/stopping.py) and writes a checkpoint;
-between periods the separation guard (gcs/search/separation.py, the Morse term of thesis (3.4))
-sends the targets at ``guard_rate_hz`` and the links are judged (gcs/link/link_loss.py).
+steps the planner, proposes its targets (the sender, gcs/flight/targets.py, guards them with
+the Morse-like guard of thesis (3.4) and sends them at ``guard_rate_hz``), checks the stop
+rules (gcs/planners/stopping.py) and writes a checkpoint; between periods the links are
+judged (gcs/flight/link_watch.py).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
-from gcs.link.members import Particle
+from gcs.flight.context import FlightContext
+from gcs.flight.link_watch import LinkWatch
+from gcs.flight.targets import TargetSender
 from gcs.link.vehicle_link import GasSample
+from gcs.outputs import ProgressDisplay, SamplesWriter
 from gcs.planners import Observation, Planner, make_planner
 from gcs.planners.stopping import search_converged
+from gcs.search.record import SearchRecord
 from gcs.search.sensor_health import SensorHealth
-from gcs.search.separation import SeparationGuard
 
-__all__ = ["SearchLoop"]
+__all__ = ["SearchLoop", "SearchOutputs"]
 
 NEGATIVE_SIGMAS = 5.0  # a reading below -5 sigma of the sensor's absolute noise is a fault
-POSITION_FRESH_SIM_S = 1.0  # separation counts positions at most 10 telemetry periods old ...
-POSITION_FRESH_MIN_WALL_S = 0.3  # ... and at least 0.3 wall s (a fast run on a busy machine)
+
+
+class SearchOutputs(Protocol):
+    """What the search writes to: the mission's outputs."""
+
+    samples_writer: SamplesWriter
+    progress: ProgressDisplay
+    status: str
+
+    def emit(self, kind: str, payload: dict[str, Any]) -> None: ...
+    def transition(self, status: str) -> None: ...
+    def save_checkpoint(self) -> None: ...
+    def after_disk(self, fn: Callable[[], None]) -> None: ...
 
 
 class SearchLoop:
-    """Planner steps, sensor judging, stop rules and the separation guard (mixed into
-    :class:`gcs.mission.Mission`)."""
+    """Planner steps, sensor judging and stop rules; ``seed`` offsets the scenario's PSO
+    seed (--seed)."""
+
+    def __init__(
+        self,
+        ctx: FlightContext,
+        links: LinkWatch,
+        targets: TargetSender,
+        record: SearchRecord,
+        out: SearchOutputs,
+        seed: int,
+    ) -> None:
+        self.ctx = ctx
+        self.links = links
+        self.targets = targets
+        self.record = record
+        self.out = out
+        self.seed = seed
 
     def make_planner(self, n: int) -> Planner:
         """The scenario's planner for ``n`` drones, fresh (a resume then loads its state)."""
-        s = self.scenario
+        s = self.ctx.scenario
         return make_planner(s.planner.name, s, n, s.pso.seed + self.seed)
 
     def make_sensor_health(self, sysids: list[int]) -> SensorHealth:
         """--sensor vehicle: the judge of these vehicles' gas sensors, fresh."""
-        allowance = NEGATIVE_SIGMAS * self.scenario.sensor.noise_abs
+        allowance = NEGATIVE_SIGMAS * self.ctx.scenario.sensor.noise_abs
         return SensorHealth(sysids, negative_allowance=allowance)
 
-    async def _search(self) -> None:
-        self.transition("search")
-        s = self.scenario
-        n = len(self.particles)
-        if self.swarm is None:  # else restored from a checkpoint
-            self.swarm = self.make_planner(n)
-        for p in self.particles:
+    async def run(self) -> None:
+        """Search until the stop rules say converged or ``max_iterations`` are spent."""
+        ctx, rec = self.ctx, self.record
+        self.out.transition("search")
+        ctx.enter("search")
+        s = ctx.scenario
+        if rec.swarm is None:  # else restored from a checkpoint
+            rec.swarm = self.make_planner(len(ctx.particles))
+        for p in ctx.particles:
             p.vehicle.drain_samples()
             p.vehicle.drain_readings()
-        sysids = [p.vehicle.sysid for p in self.particles]
-        if self.sensor == "vehicle" and self.health is None:  # the model's cannot fail
-            self.health = self.make_sensor_health(sysids)
-        last_pos = self.fleet.positions(sysids)
-        guard_dt = 1.0 / s.mission.guard_rate_hz
-        next_iteration = self.clock.now() + s.pso.period_s
-        leader: int | None = None
-        while self.iteration < s.pso.max_iterations:
-            while self.clock.now() < next_iteration - 1e-9:
-                self._guard_tick(leader)
-                late_s = await self.clock.sleep(min(guard_dt, next_iteration - self.clock.now()))
-                self.tick_late_s.append(late_s)
-                await self._check_links(late_s)
+        sysids = [p.vehicle.sysid for p in ctx.particles]
+        if ctx.sensor == "vehicle" and rec.health is None:  # the model's cannot fail
+            rec.health = self.make_sensor_health(sysids)
+        last_pos = ctx.fleet.positions(sysids)
+        next_iteration = ctx.clock.now() + s.pso.period_s
+        while rec.iteration < s.pso.max_iterations:
+            while ctx.clock.now() < next_iteration - 1e-9:
+                nap_s = min(ctx.guard_period_s, next_iteration - ctx.clock.now())
+                late_s = await ctx.clock.sleep(nap_s)
+                rec.tick_late_s.append(late_s)
+                await self.links.check(late_s)
             next_iteration = self._next_iteration_s(next_iteration)
-            self.iteration += 1
-            pos = self.fleet.positions(sysids)
-            active = np.array([p.active for p in self.particles])
-            fitness = np.full(n, -np.inf)
-            sample_pos = pos.copy()
-            healthy: list[tuple[int, GasSample]] = []  # this period's fitted samples
+            rec.iteration += 1
+            pos = ctx.fleet.positions(sysids)
+            active = np.array([p.active for p in ctx.particles])
             self._judge_sensors()
-            for i, p in enumerate(self.particles):
-                samples = p.vehicle.drain_samples()
-                p.samples += len(samples)
-                first_row = self.samples_writer.rows
-                self.samples_writer.write(p.vehicle.sysid, samples)
-                if self.listeners:
-                    self.emit(
-                        "samples",
-                        {
-                            "sysid": p.vehicle.sysid,
-                            "t": [x.t for x in samples],
-                            "position_ned": [list(x.position_ned) for x in samples],
-                            "concentration": [x.concentration for x in samples],
-                        },
-                    )
-                if self.health is not None and self.health.faulty(p.vehicle.sysid):
-                    if samples:  # out of the fitness and the source fit; it still flies
-                        self.fit_excluded_rows.append([first_row, self.samples_writer.rows])
-                    continue
-                self.all_samples.extend((p.vehicle.sysid, x) for x in samples)
-                healthy.extend((i, x) for x in samples)
-                if samples:
-                    best = max(samples, key=lambda x: x.concentration)
-                    fitness[i] = best.concentration
-                    sample_pos[i] = best.position_ned
-            self.samples_writer.flush()
-            obs = Observation(self.clock.now(), pos, pos - last_pos, fitness, sample_pos, active,
+            fitness, sample_pos, healthy = self._drain_samples(pos)
+            obs = Observation(ctx.clock.now(), pos, pos - last_pos, fitness, sample_pos, active,
                               np.array([x.position_ned for _, x in healthy]).reshape(-1, 3),
                               np.array([x.concentration for _, x in healthy]),
                               np.array([i for i, _ in healthy], dtype=int))  # fmt: skip
-            targets = self.swarm.step(obs)
+            for p, target in zip(ctx.particles, rec.swarm.step(obs), strict=True):
+                p.target = target  # proposed: the sender guards and sends it
             last_pos = pos
-            for p, target in zip(self.particles, targets, strict=True):
-                p.target = target
-            gbest_pos, gbest_val = self.swarm.gbest
-            if self.swarm.gbest_holder is not None:
-                self.particles[self.swarm.gbest_holder].best_iterations += 1
-            lead = self.swarm.leader  # the drone the guard lets close in
-            leader = None if lead is None else self.particles[lead].vehicle.sysid
-            act = pos[active]
-            spread = float(np.max(np.linalg.norm(act - self.swarm.estimate, axis=1)))
-            self.history.append(gbest_val)
-            self.emit("iteration", {
-                "iteration": self.iteration, "t": self.clock.now(),
-                "gbest_position_ned": [float(x) for x in gbest_pos],
-                "gbest_concentration": gbest_val, "spread_m": spread,
-                "min_separation_m": self.min_separation, "status": self.status,
-            })  # fmt: skip
-            self.checkpoints.save(self)
-            self.after_disk(functools.partial(  # the line says: this iteration is on the disk
-                self.progress.iteration, self.iteration, gbest_val, spread, self.min_separation,
-                int(active.sum()), self.clock.now()))  # fmt: skip
+            spread = self._after_step(pos[active])
             if self._converged(spread, int(active.sum())):
-                self.converged = True
-                self.transition("converged")
+                rec.converged = True
+                self.out.transition("converged")
                 return
-        self.event(f"no convergence within {s.pso.max_iterations} iterations")
+        ctx.event(f"no convergence within {s.pso.max_iterations} iterations")
+
+    def _drain_samples(
+        self, pos: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, GasSample]]]:
+        """This period's samples of every drone into samples.csv, the listeners and the
+        record; returns each drone's fitness (its best reading, -inf without one or with a
+        faulty sensor), where that reading was taken, and the healthy (index, sample)
+        pairs."""
+        ctx, rec, out = self.ctx, self.record, self.out
+        fitness = np.full(len(ctx.particles), -np.inf)
+        sample_pos = pos.copy()
+        healthy: list[tuple[int, GasSample]] = []
+        for i, p in enumerate(ctx.particles):
+            samples = p.vehicle.drain_samples()
+            p.samples += len(samples)
+            first_row = out.samples_writer.rows
+            out.samples_writer.write(p.vehicle.sysid, samples)
+            out.emit("samples", {"sysid": p.vehicle.sysid, "t": [x.t for x in samples],
+                                 "position_ned": [list(x.position_ned) for x in samples],
+                                 "concentration": [x.concentration for x in samples]})  # fmt: skip
+            if rec.health is not None and rec.health.faulty(p.vehicle.sysid):
+                if samples:  # out of the fitness and the source fit; it still flies
+                    rec.fit_excluded_rows.append([first_row, out.samples_writer.rows])
+                continue
+            rec.all_samples.extend((p.vehicle.sysid, x) for x in samples)
+            healthy.extend((i, x) for x in samples)
+            if samples:
+                best = max(samples, key=lambda x: x.concentration)
+                fitness[i] = best.concentration
+                sample_pos[i] = best.position_ned
+        out.samples_writer.flush()
+        return fitness, sample_pos, healthy
+
+    def _after_step(self, active_pos: np.ndarray) -> float:
+        """Book the planner's step: the global best's holder and the leader the guard lets
+        close in, the history, the iteration's event, checkpoint and progress line.
+        Returns the swarm's spread (the farthest active drone from the planner's
+        estimate, m)."""
+        ctx, rec, out = self.ctx, self.record, self.out
+        swarm = rec.swarm
+        gbest_pos, gbest_val = swarm.gbest
+        if swarm.gbest_holder is not None:
+            ctx.particles[swarm.gbest_holder].best_iterations += 1
+        lead = swarm.leader
+        self.targets.leader = None if lead is None else ctx.particles[lead].vehicle.sysid
+        spread = float(np.max(np.linalg.norm(active_pos - swarm.estimate, axis=1)))
+        rec.history.append(gbest_val)
+        closest = self.targets.min_separation_m
+        out.emit("iteration", {
+            "iteration": rec.iteration, "t": ctx.clock.now(),
+            "gbest_position_ned": [float(x) for x in gbest_pos],
+            "gbest_concentration": gbest_val, "spread_m": spread,
+            "min_separation_m": closest, "status": out.status,
+        })  # fmt: skip
+        out.save_checkpoint()
+        out.after_disk(functools.partial(  # the line says: this iteration is on the disk
+            out.progress.iteration, rec.iteration, gbest_val, spread, closest,
+            len(active_pos), ctx.clock.now()))  # fmt: skip
+        return spread
 
     def _next_iteration_s(self, due_s: float) -> float:
         """When the iteration after the one due at ``due_s`` is due: one ``period_s`` on, or,
         when the loop woke later than that (a starved ground station, free-running), the
         first period boundary still ahead. Missed periods are not replayed: back to back they
         would see no new reading, yet count towards the stall rule and end a search early."""
-        period = self.scenario.pso.period_s
-        late_s = self.clock.now() - due_s
+        period = self.ctx.scenario.pso.period_s
+        late_s = self.ctx.clock.now() - due_s
         if late_s < period:
             return due_s + period
         missed = math.floor(late_s / period)
-        self.event(f"search loop {late_s:.1f} sim s late: {missed} planner period(s) folded "
-                   "into this iteration")  # fmt: skip
+        self.ctx.event(f"search loop {late_s:.1f} sim s late: {missed} planner period(s) "
+                       "folded into this iteration")  # fmt: skip
         return due_s + (missed + 1) * period
 
     def _judge_sensors(self) -> None:
-        """--sensor vehicle: judge this period's raw readings (gcs/search/sensor_health.py); a newly
-        faulty drone's personal best is forgotten (its sensor may have lied before it was
-        caught), each fault and recovery is an event."""
-        if self.health is None:
+        """--sensor vehicle: judge this period's raw readings (gcs/search/sensor_health.py); a
+        newly faulty drone's personal best is forgotten (its sensor may have lied before it
+        was caught), each fault and recovery is an event."""
+        ctx, rec = self.ctx, self.record
+        if rec.health is None:
             return
-        readings = {p.vehicle.sysid: p.vehicle.drain_readings() for p in self.particles}
-        judged = {p.vehicle.sysid: readings[p.vehicle.sysid] for p in self._active()}  # not lost
-        for sysid, fault in self.health.judge(judged, self.clock.now()):
+        readings = {p.vehicle.sysid: p.vehicle.drain_readings() for p in ctx.particles}
+        judged = {p.vehicle.sysid: readings[p.vehicle.sysid] for p in ctx.active()}
+        for sysid, fault in rec.health.judge(judged, ctx.clock.now()):
             if fault is None:
-                self.sensor_faults[sysid]["recovered_s"] = round(self.clock.now(), 3)
-                self.event(f"vehicle {sysid}: gas sensor recovered: back in the fitness")
+                rec.sensor_faults[sysid]["recovered_s"] = round(ctx.clock.now(), 3)
+                ctx.event(f"vehicle {sysid}: gas sensor recovered: back in the fitness")
                 continue
-            self.sensor_faults[sysid] = {**fault.to_json(), "iteration": self.iteration,
-                                         "recovered_s": None}  # fmt: skip
-            i = next(i for i, p in enumerate(self.particles) if p.vehicle.sysid == sysid)
-            self.swarm.forget(i)
-            self.event(f"vehicle {sysid}: gas sensor fault: {fault.detail}; "
-                       "left out of the fitness, flying on in the swarm")  # fmt: skip
+            rec.sensor_faults[sysid] = {**fault.to_json(), "iteration": rec.iteration,
+                                        "recovered_s": None}  # fmt: skip
+            i = next(i for i, p in enumerate(ctx.particles) if p.vehicle.sysid == sysid)
+            rec.swarm.forget(i)
+            ctx.event(f"vehicle {sysid}: gas sensor fault: {fault.detail}; "
+                      "left out of the fitness, flying on in the swarm")  # fmt: skip
 
     def _converged(self, spread: float, n_active: int) -> bool:
-        """gcs/planners/stopping.py; ``spread``: the farthest drone from the planner's estimate."""
-        return search_converged(self.scenario.convergence, self.scenario.mission.separation_m,
-                                self.history, spread, n_active, self.swarm.settled)  # fmt: skip
-
-    def _guard_tick(self, leader: int | None, guard: SeparationGuard | None = None) -> None:
-        """Separation guard (``guard``, default the search box's) at the telemetry rate;
-        sends every active drone its target."""
-        active = self._active()
-        if not active:
-            return
-        sysids = [p.vehicle.sysid for p in active]
-        pos = self.fleet.positions(sysids)
-        targets = np.array([p.target for p in active])
-        lead = next((i for i, p in enumerate(active) if p.vehicle.sysid == leader), None)
-        safe, _ = (guard or self.guard).apply(targets, pos, lead)
-        for p, target in zip(active, safe, strict=True):
-            p.vehicle.goto(tuple(float(x) for x in target), 0.0)
-        self._record_separation(active, pos)
-
-    def _record_separation(self, particles: list[Particle], positions: np.ndarray) -> None:
-        """Keep the smallest distance between any two of ``particles``' drones seen so far
-        (``positions``: theirs, (N, 3)), from positions at most POSITION_FRESH_SIM_S old
-        (POSITION_FRESH_MIN_WALL_S of wall time at least): a drone whose link has gone dark
-        flies on to its target, so its last-heard position is not where it is."""
-        fresh_s = max(POSITION_FRESH_SIM_S, POSITION_FRESH_MIN_WALL_S * self.clock.speedup)
-        fresh = [p.vehicle.position_age_s() <= fresh_s for p in particles]
-        pos = positions[np.array(fresh, dtype=bool)]
-        if len(pos) >= 2:
-            gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-            np.fill_diagonal(gaps, np.inf)
-            self.min_separation = min(self.min_separation, float(gaps.min()))
+        """gcs/planners/stopping.py; ``spread``: the farthest drone from the planner's
+        estimate."""
+        s = self.ctx.scenario
+        return search_converged(s.convergence, s.mission.separation_m, self.record.history,
+                                spread, n_active, self.record.swarm.settled)  # fmt: skip

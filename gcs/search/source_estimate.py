@@ -1,26 +1,44 @@
 """The mission's source estimate: the fit of gcs/search/source_fit.py (thesis (3.6)) over
-every sample kept, in a worker thread, reported as an event.
-
-:class:`SourceEstimation` is a part of :class:`gcs.mission.Mission` (a mixin over its
-``scenario``, ``plume``, ``clock``, ``all_samples`` and ``event``).
+every sample the search kept (gcs/search/record.py), in a worker thread, reported as an event.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
+from gcs.link.clock import MissionClock
+from gcs.search.record import SearchRecord
 from gcs.search.source_fit import SourceEstimate, average_by_location, fit_source
+from protocol.plume import FilamentPlume, GaussianPlume
+from protocol.scenario import Scenario
 
 __all__ = ["SourceEstimation"]
 
 
 class SourceEstimation:
-    """The source fit after the search (mixed into :class:`gcs.mission.Mission`)."""
+    """The source fit after the search: ``plume`` is the scenario's (its steady equivalent
+    is the fit's prior), ``record`` holds the samples."""
 
-    async def _estimate_or_none(self):
+    def __init__(
+        self,
+        scenario: Scenario,
+        clock: MissionClock,
+        plume: GaussianPlume | FilamentPlume,
+        record: SearchRecord,
+        event: Callable[[str], None],
+    ) -> None:
+        self.scenario = scenario
+        self.clock = clock
+        self.plume = plume
+        self.record = record
+        self.event = event
+
+    async def estimate_or_none(self) -> SourceEstimate | None:
         """The source estimate from what was sampled, or None (recorded as an event) when
         there is nothing to fit or the fit fails."""
-        if not self.all_samples:
+        if not self.record.all_samples:
             self.event("no source estimate: no gas samples")
             return None
         try:
@@ -29,10 +47,10 @@ class SourceEstimation:
             self.event(f"no source estimate: {exc}")
             return None
 
-    async def _estimate(self):
+    async def _estimate(self) -> SourceEstimate:
         """The source fit over a snapshot of the samples, in a worker thread: with unknowns
         it takes long enough (0.1-1 s) to starve the vehicles of heartbeats on the loop."""
-        estimate = await self.clock.to_thread(self._fit_source, list(self.all_samples))
+        estimate = await self.clock.to_thread(self._fit_source, list(self.record.all_samples))
         q_sigma, e = estimate.q_sigma, self.scenario.estimate
         self.event(
             "source estimate: max at "

@@ -39,9 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.plume import STABILITY_CLASSES, GaussianPlume
 from protocol.scenario import ESTIMATE_UNKNOWNS
-from sitl.environment import GaussianPlume
-from sitl.environment.plume import STABILITY_CLASSES
 
 __all__ = ["UNKNOWNS", "SourceEstimate", "average_by_location", "downwind_directions", "fit_source"]
 

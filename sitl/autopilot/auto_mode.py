@@ -23,11 +23,11 @@ from protocol.frames import ned_from_geodetic
 from protocol.mavlink import mavlink as mav
 from protocol.modes import CopterMode
 from sitl.autopilot.mission import Mission, MissionItem, MissionState, is_nav
-from sitl.autopilot.modes import FlightMode
+from sitl.autopilot.modes import FlightMode, Land, Rtl
 from sitl.control import Setpoint
 
 if TYPE_CHECKING:
-    from sitl.autopilot.autopilot import Autopilot
+    from sitl.autopilot.mode_host import ModeHost, Vector3
 
 __all__ = ["Auto"]
 
@@ -35,7 +35,6 @@ TAKEOFF_DONE_M = 0.5  # take-off complete within this of its altitude ...
 TAKEOFF_DONE_CLIMB_FRACTION = 0.1  # ... climbing at less than this fraction of WPNAV_SPEED_UP
 TAKEOFF_MIN_CLIMB_M = 1.0  # ArduCopter climbs at least 1 m when taking off from the ground
 FACE_WAYPOINT_MIN_M = 2.0  # WP_YAW_BEHAVIOR 2: face the next waypoint if it is this far
-Vector3 = tuple[float, float, float]
 
 _TYPE_NAMES = {  # AP_Mission::Mission_Command::type()
     mav.MAV_CMD_NAV_TAKEOFF: "Takeoff",
@@ -46,7 +45,7 @@ _TYPE_NAMES = {  # AP_Mission::Mission_Command::type()
 }
 
 
-def _waypoint_radius_m(ap: Autopilot) -> float:
+def _waypoint_radius_m(ap: ModeHost) -> float:
     """WPNAV_RADIUS (cm) in m: within it a waypoint counts as reached."""
     return ap.params["WPNAV_RADIUS"] / 100.0
 
@@ -57,40 +56,40 @@ class _Task:
 
     landing = False
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         raise NotImplementedError
 
-    def end_point(self, ap: Autopilot) -> Vector3:
+    def end_point(self, ap: ModeHost) -> Vector3:
         """Where the position target rests once the command is done (ArduCopter's loiter at
         mission end starts from there)."""
         return ap.stopping_point()
 
-    def done(self, ap: Autopilot) -> bool:
+    def done(self, ap: ModeHost) -> bool:
         raise NotImplementedError
 
 
 class _Takeoff(_Task):
     """Climb straight up to ``target_d`` (NED down, m); from the ground only once auto-armed."""
 
-    def __init__(self, ap: Autopilot, target_d: float, auto: Auto) -> None:
+    def __init__(self, ap: ModeHost, target_d: float, auto: Auto) -> None:
         n, e, d = ap.position_ned
         floor = d - TAKEOFF_MIN_CLIMB_M if ap.landed else d  # never descend to take off
         self.target = (n, e, min(target_d, floor))
         self.yaw = ap.yaw
         self.auto = auto
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         if ap.landed and self.auto.auto_armed:
             ap.taking_off = True
         return Setpoint.hold(self.target, self.yaw)
 
-    def end_point(self, ap: Autopilot) -> Vector3:
+    def end_point(self, ap: ModeHost) -> Vector3:
         return self.target
 
-    def done(self, ap: Autopilot) -> bool:
+    def done(self, ap: ModeHost) -> bool:
         """At the altitude and no longer climbing fast (AC_AutoTakeoff: the climb rate below a
         tenth of the maximum)."""
-        climb_rate = -ap.sim.plant.state[5]
+        climb_rate = -ap.velocity_ned[2]
         slow = climb_rate < TAKEOFF_DONE_CLIMB_FRACTION * ap.params["WPNAV_SPEED_UP"] / 100.0
         return not ap.landed and ap.position_ned[2] <= self.target[2] + TAKEOFF_DONE_M and slow
 
@@ -98,7 +97,7 @@ class _Takeoff(_Task):
 class _Waypoint(_Task):
     """Fly to ``target``, then hold ``hold_s`` there (NAV_WAYPOINT and NAV_LOITER_TIME)."""
 
-    def __init__(self, ap: Autopilot, target: Vector3, hold_s: float) -> None:
+    def __init__(self, ap: ModeHost, target: Vector3, hold_s: float) -> None:
         self.target = target
         self.hold_s = hold_s
         self.reached_at_s: float | None = None
@@ -106,13 +105,13 @@ class _Waypoint(_Task):
         far = math.hypot(target[0] - n, target[1] - e) > FACE_WAYPOINT_MIN_M
         self.yaw = math.atan2(target[1] - e, target[0] - n) if far else ap.yaw
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         return Setpoint.hold(self.target, self.yaw)
 
-    def end_point(self, ap: Autopilot) -> Vector3:
+    def end_point(self, ap: ModeHost) -> Vector3:
         return self.target  # the track ends at the waypoint, not where the radius was crossed
 
-    def done(self, ap: Autopilot) -> bool:
+    def done(self, ap: ModeHost) -> bool:
         if self.reached_at_s is None:
             if math.dist(ap.position_ned, self.target) > _waypoint_radius_m(ap):
                 return False
@@ -123,8 +122,8 @@ class _Waypoint(_Task):
 class _Land(_Task):
     """Fly to ``target_ne`` at the current altitude (if given), then LAND's descent there."""
 
-    def __init__(self, ap: Autopilot, target_ne: tuple[float, float] | None) -> None:
-        self.land = ap.modes[CopterMode.LAND]
+    def __init__(self, ap: ModeHost, target_ne: tuple[float, float] | None) -> None:
+        self.land = Land()
         self.yaw = ap.yaw
         self.target_ne = target_ne
         if target_ne is None:
@@ -135,7 +134,7 @@ class _Land(_Task):
     def landing(self) -> bool:
         return self.target_ne is None
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         if self.target_ne is not None:
             n, e, _ = ap.position_ned
             if math.hypot(self.target_ne[0] - n, self.target_ne[1] - e) > _waypoint_radius_m(ap):
@@ -144,25 +143,25 @@ class _Land(_Task):
             self.target_ne = None
         return self.land.run(ap)
 
-    def done(self, ap: Autopilot) -> bool:
+    def done(self, ap: ModeHost) -> bool:
         return self.landing and ap.landed
 
 
 class _Rtl(_Task):
     """The RTL mode's climb, return and landing, flown from inside AUTO."""
 
-    def __init__(self, ap: Autopilot) -> None:
-        self.rtl = ap.modes[CopterMode.RTL]
+    def __init__(self, ap: ModeHost) -> None:
+        self.rtl = Rtl()
         self.rtl.enter(ap)
 
     @property
     def landing(self) -> bool:
         return self.rtl.landing
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         return self.rtl.run(ap)
 
-    def done(self, ap: Autopilot) -> bool:
+    def done(self, ap: ModeHost) -> bool:
         return self.rtl.landing and ap.landed
 
 
@@ -171,6 +170,8 @@ class Auto(FlightMode):
     origin that the items' global positions are converted against (set by the vehicle)."""
 
     number = CopterMode.AUTO
+    requires_position = True
+    is_autopilot = True
 
     def __init__(self) -> None:
         super().__init__()
@@ -183,25 +184,25 @@ class Auto(FlightMode):
         self._after = 0  # where the search for the next command resumes
         self._version = -1
 
-    def entry_refusal(self, ap: Autopilot) -> str | None:
+    def entry_refusal(self, ap: ModeHost) -> str | None:
         if not self.mission.present:
             return "no mission"
         if ap.armed and ap.landed and not self.mission.starts_with_takeoff():
             return "Missing Takeoff Cmd"  # ArduCopter: "Auto: Missing Takeoff Cmd"
         return None
 
-    def enter(self, ap: Autopilot) -> None:
+    def enter(self, ap: ModeHost) -> None:
         super().enter(ap)
         self._waiting_to_start = True
         self.auto_armed = ap.flying
         self._task = None
 
-    def exit(self, ap: Autopilot) -> None:
+    def exit(self, ap: ModeHost) -> None:
         if self.mission.state is MissionState.RUNNING:
             self.mission.state = MissionState.STOPPED
         self._task = None
 
-    def mission_start(self, ap: Autopilot) -> None:
+    def mission_start(self, ap: ModeHost) -> None:
         """MAV_CMD_MISSION_START, once in AUTO: allowed to take off; starts or resumes the
         mission unless it is running."""
         self.auto_armed = True
@@ -213,7 +214,7 @@ class Auto(FlightMode):
     def landing(self) -> bool:
         return self._task is not None and self._task.landing
 
-    def run(self, ap: Autopilot) -> Setpoint | None:
+    def run(self, ap: ModeHost) -> Setpoint | None:
         m = self.mission
         if self._waiting_to_start:
             self._waiting_to_start = False
@@ -234,12 +235,12 @@ class Auto(FlightMode):
         return target
 
     # -- the mission's progress -----------------------------------------------------------
-    def _start_or_resume(self, ap: Autopilot) -> None:
+    def _start_or_resume(self, ap: ModeHost) -> None:
         start = self.mission.resume_index()
         self.mission.state = MissionState.RUNNING
         self._start_at(ap, start if start is not None else len(self.mission))
 
-    def _start_at(self, ap: Autopilot, index: int) -> None:
+    def _start_at(self, ap: ModeHost, index: int) -> None:
         """Start the first navigation command at or after ``index`` that can be flown."""
         m = self.mission
         self._version = m.version
@@ -255,7 +256,7 @@ class Auto(FlightMode):
         self._task, self._index, m.nav_index = task, index, index
         self._after = self._pass_do_items(ap, index + 1)
 
-    def _pass_do_items(self, ap: Autopilot, index: int) -> int:
+    def _pass_do_items(self, ap: ModeHost, index: int) -> int:
         """Report DO/CONDITION items from ``index`` on as done; returns the next NAV index."""
         m = self.mission
         while index < len(m) and not is_nav(m.items[index].command):
@@ -264,7 +265,7 @@ class Auto(FlightMode):
             index += 1
         return index
 
-    def _complete(self, ap: Autopilot) -> None:
+    def _complete(self, ap: ModeHost) -> None:
         index = self._index
         if self.mission.items[index].command == mav.MAV_CMD_NAV_WAYPOINT:
             ap.announce(6, f"Reached command #{index}")
@@ -272,7 +273,7 @@ class Auto(FlightMode):
         self.hold_ned, self.hold_yaw = self._task.end_point(ap), ap.yaw
         self._start_at(ap, self._after)
 
-    def _finish(self, ap: Autopilot) -> None:
+    def _finish(self, ap: ModeHost) -> None:
         """exit_mission: hold at ``hold_ned`` (where the last command left the target, or the
         stopping point), or disarm if the vehicle is on the ground."""
         m = self.mission
@@ -282,7 +283,7 @@ class Auto(FlightMode):
             ap.disarm("Disarming motors")
             m.reset()  # ArduCopter resets the mission at disarm
 
-    def _make_task(self, ap: Autopilot, index: int, item: MissionItem) -> _Task | None:
+    def _make_task(self, ap: ModeHost, index: int, item: MissionItem) -> _Task | None:
         command = item.command
         if command not in _TYPE_NAMES:
             ap.announce(4, f"Mission: {index} cmd {command} not flown here, skipped")
@@ -299,7 +300,7 @@ class Auto(FlightMode):
         return _Rtl(ap)
 
     def _location(
-        self, ap: Autopilot, item: MissionItem, default: Vector3, alt_default: bool = True
+        self, ap: ModeHost, item: MissionItem, default: Vector3, alt_default: bool = True
     ) -> Vector3:
         """The item's position in the vehicle's NED frame; lat/lon 0 (and, for waypoints, an
         altitude of 0) take ``default``'s, as ArduCopter's loc_from_cmd does."""

@@ -1,7 +1,8 @@
 """The vehicle's autopilot logic: modes, arming, take-off, targets, failsafes, battery.
 
-No MAVLink here: :mod:`sitl.mavlink_server` turns messages into these calls and turns
-``announce`` into STATUSTEXT. Every refusal returns the reason a pilot would be told.
+No MAVLink here: :mod:`sitl.commands` turns messages into these calls and the vehicle turns
+``announce`` into STATUSTEXT. Every refusal returns the reason a pilot would be told. The
+modes see this class through :class:`~sitl.autopilot.mode_host.ModeHost`.
 """
 
 from __future__ import annotations
@@ -12,9 +13,10 @@ from collections.abc import Callable
 
 from protocol.modes import CopterMode
 from sitl.autopilot.auto_mode import Auto
+from sitl.autopilot.failsafe import FailsafeAction, gcs_failsafe_response, mode_plan
 from sitl.autopilot.modes import MODES, FlightMode, Guided, Land, Rtl
 from sitl.autopilot.parameters import ParamStore
-from sitl.control import Setpoint
+from sitl.control import ControllerGains, Setpoint
 from sitl.simulation import Simulation
 
 __all__ = ["Autopilot", "NotReady", "Refusal"]
@@ -86,8 +88,18 @@ class Autopilot:
         return s[0], s[1], s[2]
 
     @property
+    def velocity_ned(self) -> tuple[float, float, float]:
+        s = self.sim.plant.state
+        return s[3], s[4], s[5]
+
+    @property
     def yaw(self) -> float:
         return self.sim.plant.state[8]
+
+    @property
+    def gains(self) -> ControllerGains:
+        """The flight controller's settings from the parameters (before LAND's slow descent)."""
+        return self._base_gains
 
     @property
     def landed(self) -> bool:
@@ -144,6 +156,8 @@ class Autopilot:
         client that sees the bit healthy and arms at once is accepted."""
         if not self.mode.allows_arming:
             return Refusal("Arm: Mode not armable")
+        if "gcs" in self.failsafe:
+            return Refusal("Arm: GCS failsafe on")  # AP_Arming_Copter::gcs_failsafe_check
         if not self.landed:
             return Refusal("Arm: vehicle is not on the ground")
         if not self.position_ready:
@@ -161,10 +175,13 @@ class Autopilot:
         failure = None if force else self.arming_failure()
         if failure is not None:
             raise failure
+        if self.params["FS_GCS_ENABLE"] == 2:  # ArduCopter warns (parameter_checks), arms
+            self.announce(2, "Arm: FS_GCS_ENABLE=2 removed, see FS_OPTIONS")
         self.armed = True
-        self._set_home()  # ArduCopter moves an unlocked home to where it arms
+        if self.position_ready:  # ArduCopter moves an unlocked home to where it arms; a
+            self._set_home()  # forced arming without a position estimate leaves it unset
         self._landed_since_s = self.time_s
-        self.failsafe.clear()
+        self.failsafe &= {"gcs"}  # the GCS failsafe ends only when the GCS is heard again
         self.announce(6, "Arming motors")
 
     def disarm(self, reason: str = "Disarming motors", force: bool = False) -> None:
@@ -183,16 +200,25 @@ class Autopilot:
             mode = self.modes[CopterMode(number)]
         except (ValueError, KeyError):
             raise Refusal(f"Mode change to {number} refused: unsupported mode") from None
-        if mode is self.mode:
-            return
-        if mode.needs_flying and not self.flying:
-            raise Refusal(f"Mode change to {mode.name} refused: not flying")
-        if self.flying and mode.number in (CopterMode.STABILIZE, CopterMode.ALT_HOLD):
-            raise Refusal(f"Mode change to {mode.name} refused: no RC input")
-        reason = mode.entry_refusal(self)
+        reason = self._mode_refusal(mode)
         if reason:
             raise Refusal(f"Mode change to {mode.name} refused: {reason}")
-        self._switch(mode)
+        if mode is not self.mode:
+            self._switch(mode)
+
+    def _mode_refusal(self, mode: FlightMode) -> str | None:
+        """Why ``mode`` cannot be entered now (None: it can, or it is the mode already).
+        ArduCopter's Copter::set_mode: a mode that needs a position estimate is refused while
+        armed without one ("requires position"); disarmed, any mode may be entered."""
+        if mode is self.mode:
+            return None
+        if mode.needs_flying and not self.flying:
+            return "not flying"
+        if self.flying and mode.number in (CopterMode.STABILIZE, CopterMode.ALT_HOLD):
+            return "no RC input"
+        if mode.requires_position and self.armed and not self.position_ready:
+            return "requires position"
+        return mode.entry_refusal(self)
 
     def _switch(self, mode: FlightMode) -> None:
         self.mode.exit(self)
@@ -250,11 +276,13 @@ class Autopilot:
         self.mode.set_target(self, target)
 
     def gcs_heartbeat(self) -> None:
-        """A heartbeat from the GCS (SYSID_MYGCS) arrived."""
+        """A heartbeat from the GCS (SYSID_MYGCS) arrived: the GCS failsafe, if on, ends; the
+        vehicle stays in the mode the failsafe chose (ArduCopter's failsafe_gcs_off_event
+        only announces it), so a braking vehicle holds until the GCS puts it back in GUIDED."""
         self.last_gcs_heartbeat_s = self.time_s
         if "gcs" in self.failsafe:
             self.failsafe.discard("gcs")
-            self.announce(6, "GCS failsafe cleared")
+            self.announce(4, "GCS failsafe cleared")
 
     # -- the clock --------------------------------------------------------------------------
     def step(self) -> None:
@@ -291,6 +319,7 @@ class Autopilot:
             for lane in (0, 1):
                 self.announce(6, f"EKF3 IMU{lane} is using GPS")
             self._set_home()  # ArduCopter sets home from the first position estimate
+        self._check_gcs_failsafe()
         if self.armed:
             self._check_failsafes()
             self._check_landed()
@@ -319,45 +348,74 @@ class Autopilot:
         elif not self.taking_off and on_ground_s >= IDLE_DISARM_S:
             self.disarm("Disarming: landed and idle")
 
+    def _check_gcs_failsafe(self) -> None:
+        """ArduCopter's failsafe_gcs_check: with FS_GCS_ENABLE not 0 and a GCS heard once,
+        FS_GCS_TIMEOUT without its heartbeat starts the failsafe (once, armed or not; it ends
+        in :meth:`gcs_heartbeat`), in any mode, and FS_OPTIONS says where it only reports."""
+        p = self.params
+        last = self.last_gcs_heartbeat_s
+        if (
+            not p["FS_GCS_ENABLE"]
+            or "gcs" in self.failsafe
+            or last is None
+            or self.time_s - last <= p["FS_GCS_TIMEOUT"]
+        ):
+            return
+        self.failsafe.add("gcs")
+        auto = self.mode if isinstance(self.mode, Auto) else None
+        on_ground = self.landed and not self.taking_off
+        response = gcs_failsafe_response(
+            int(p["FS_GCS_ENABLE"]),
+            int(p["FS_OPTIONS"]),
+            armed=self.armed,
+            should_disarm=self.armed and on_ground and (auto is None or not auto.auto_armed),
+            landing=self.mode.landing,
+            battery_failsafe="battery" in self.failsafe,
+            in_auto=auto is not None,
+            autopilot_mode=self.mode.is_autopilot,
+        )
+        if response.disarm:
+            self.disarm("GCS failsafe: disarming")
+        elif response.action is FailsafeAction.NONE:
+            self.announce(2, f"GCS failsafe: {response.note}" if response.note else "GCS failsafe")
+        else:
+            if response.note:
+                self.announce(2, f"GCS failsafe: {response.note}")
+            self._failsafe_action("GCS failsafe", response.action)
+
     def _check_failsafes(self) -> None:
         if not self.flying:
             return
         p = self.params
-        timeout = p["FS_GCS_TIMEOUT"]
-        last = self.last_gcs_heartbeat_s
-        if (
-            p["FS_GCS_ENABLE"]
-            and self._gcs_failsafe_applies()
-            and "gcs" not in self.failsafe
-            and last is not None
-            and self.time_s - last > timeout
-        ):
-            self.failsafe.add("gcs")
-            self._failsafe_action("GCS failsafe", rtl=p["FS_GCS_ENABLE"] in (1, 2, 3))
         if (
             p["FENCE_ENABLE"]
             and "fence" not in self.failsafe
             and self._fence_breach(self.position_ned)
         ):
             self.failsafe.add("fence")
-            self._failsafe_action("Fence breach", rtl=p["FENCE_ACTION"] == 1)
+            action = FailsafeAction.RTL if p["FENCE_ACTION"] == 1 else FailsafeAction.LAND
+            self._failsafe_action("Fence breach", action)
         if "battery" not in self.failsafe and (
             p["BATT_CAPACITY"] - self.mah_used <= p["BATT_CRT_MAH"]
         ):
             self.failsafe.add("battery")
-            self._failsafe_action("Battery critical", rtl=False)
+            self._failsafe_action("Battery critical", FailsafeAction.LAND)
 
-    def _gcs_failsafe_applies(self) -> bool:
-        """GUIDED, and AUTO unless FS_GCS_ENABLE = 2 (ArduCopter: continue the mission)."""
-        if self.mode.number == CopterMode.AUTO:
-            return self.params["FS_GCS_ENABLE"] != 2
-        return isinstance(self.mode, Guided)
-
-    def _failsafe_action(self, what: str, rtl: bool) -> None:
-        target = CopterMode.RTL if rtl else CopterMode.LAND
-        self.announce(2, f"{what}: {target.name}")
-        if self.mode.number != target:
-            self._switch(self.modes[target])
+    def _failsafe_action(self, what: str, action: FailsafeAction) -> None:
+        """ArduCopter's do_failsafe_action: the first mode of the action's fallback chain
+        that can be entered (each refusal and fallback announced), then "WHAT: MODE"."""
+        for attempt in mode_plan(action):
+            for text in attempt.texts:
+                self.announce(4, text)
+            mode = self.modes[attempt.mode]
+            reason = self._mode_refusal(mode)
+            if reason:
+                self.announce(4, f"Mode change to {mode.name} refused: {reason}")
+                continue
+            self.announce(2, f"{what}: {mode.name}")
+            if mode is not self.mode:
+                self._switch(mode)
+            return
 
     def _fence_breach(self, p: tuple[float, float, float]) -> bool:
         if not self.params["FENCE_ENABLE"]:

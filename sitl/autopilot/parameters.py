@@ -40,6 +40,7 @@ class ParamSpec:
     wire_type: int = REAL32
     doc: str = ""
     multiple_of: float = 0.0  # > 0: the value must be a whole multiple of this
+    stock_default: float | None = None  # ArduCopter's default where ours differs from it
 
     @property
     def integer(self) -> bool:
@@ -57,6 +58,7 @@ _G = ControllerGains()
 #   LAND_SPEED                   AP_Int16  ArduCopter/Parameters.h (land_speed)
 #   RTL_ALT                      AP_Int32  ArduCopter/Parameters.h (rtl_altitude)
 #   FS_GCS_ENABLE                AP_Int8   ArduCopter/Parameters.h (failsafe_gcs)
+#   FS_OPTIONS                   AP_Int32  ArduCopter/Parameters.h, ParametersG2 (fs_options)
 #   FS_GCS_TIMEOUT               AP_Float  ArduCopter/Parameters.h, ParametersG2 (fs_gcs_timeout)
 #   FENCE_ENABLE, FENCE_ACTION   AP_Int8   libraries/AC_Fence/AC_Fence.h (_enabled, _action)
 #   FENCE_RADIUS, FENCE_ALT_MAX  AP_Float  libraries/AC_Fence/AC_Fence.h (_circle_radius, _alt_max)
@@ -89,7 +91,28 @@ PARAMETERS: dict[str, ParamSpec] = {
     "LAND_SPEED": ParamSpec(50, 30, 200, INT16, "final descent rate in LAND, cm/s"),
     "RTL_ALT": ParamSpec(1500, 200, 30000, INT32, "RTL return altitude, cm"),
     "FS_GCS_ENABLE": ParamSpec(
-        5, 0, 5, INT8, "GCS failsafe: 0 off, 1 RTL, 2 RTL (AUTO flies on), 3 RTL, 4 and 5 LAND"
+        5,
+        0,
+        7,
+        INT8,
+        "GCS failsafe action, ArduCopter's values: 0 off, 1 RTL, 2 RTL (ArduCopter 4.0+: "
+        "'removed, see FS_OPTIONS' warned at arming), 3 SmartRTL or RTL (no SmartRTL here: "
+        "RTL), 4 SmartRTL or LAND (here: LAND), 5 LAND, 6 AUTO's DO_LAND_START or RTL (no "
+        "landing sequence flown here: RTL), 7 BRAKE, or LAND when braking is impossible (no "
+        "position estimate); RTL falls back to LAND the same way. Our default is 5 (LAND); "
+        "ArduCopter's, and so --stock-arducopter's, is 0",
+        stock_default=0,
+    ),
+    "FS_OPTIONS": ParamSpec(
+        16,
+        0,
+        63,
+        INT32,
+        "failsafe options bitmask, ArduCopter's: 1 continue AUTO on RC failsafe, 2 continue "
+        "AUTO on GCS failsafe, 4 continue GUIDED on RC failsafe, 8 continue landing on any "
+        "failsafe, 16 (the default) GCS failsafe only in modes that fly themselves (GUIDED, "
+        "AUTO, RTL, LAND; not LOITER or BRAKE), 32 release gripper. The GCS failsafe reads 2, "
+        "8 and 16; there is no RC failsafe or gripper here",
     ),
     "FS_GCS_TIMEOUT": ParamSpec(5.0, 2.0, 120.0, REAL32, "GCS heartbeat timeout, s"),
     "FENCE_ENABLE": ParamSpec(1, 0, 1, INT8, "geofence on/off"),
@@ -124,17 +147,20 @@ _NOT_PERSISTED = {"SYSID_THISMAV"}
 class ParamStore:
     """Parameter values, checked on every set and written to ``path`` at once.
 
-    Values come from the defaults, then ``overrides`` (what the command line and the
-    scenario say), then the file. The file is JSON ``{"NAME": value}`` holding only what was
-    set by PARAM_SET, so a user's change survives a restart while a value that merely came
-    from an earlier run's scenario does not pin later runs. Values in it that are unknown or
-    out of range are reported and ignored at load, so a hand-edited file never stops a
-    vehicle from booting.
+    Values come from the defaults (ArduCopter's where ours differ, ``stock_default``, when
+    ``stock``: the vehicle imitates stock ArduCopter), then ``overrides`` (what the command
+    line and the scenario say), then the file. The file is JSON ``{"NAME": value}`` holding
+    only what was set by PARAM_SET, so a user's change survives a restart while a value that
+    merely came from an earlier run's scenario does not pin later runs. Values in it that are
+    unknown or out of range are reported and ignored at load, so a hand-edited file never
+    stops a vehicle from booting.
     """
 
-    def __init__(self, path: Path | None, overrides: dict[str, float] | None = None) -> None:
+    def __init__(
+        self, path: Path | None, overrides: dict[str, float] | None = None, stock: bool = False
+    ) -> None:
         self.path = path
-        self.values = {name: float(spec.default) for name, spec in PARAMETERS.items()}
+        self.values = {name: float(_default(spec, stock)) for name, spec in PARAMETERS.items()}
         self.load_problems: list[str] = []
         self._user_set: dict[str, float] = {}
         for name, value in (overrides or {}).items():
@@ -224,6 +250,11 @@ class ParamStore:
             speed_up_max=v["WPNAV_SPEED_UP"] / 100.0,
             speed_down_max=v["WPNAV_SPEED_DN"] / 100.0,
         )  # fmt: skip
+
+
+def _default(spec: ParamSpec, stock: bool) -> float:
+    """The parameter's default: ArduCopter's if ``stock`` and it differs from ours."""
+    return spec.stock_default if stock and spec.stock_default is not None else spec.default
 
 
 def _ardupilot_int_cast(number: float) -> int:

@@ -1,5 +1,6 @@
-"""The vehicle's surroundings: the pollution plume (the steady Gaussian (3.6) or the unsteady
-filament model), the gas sensor, external disturbances."""
+"""What the vehicle alone has of its surroundings: its gas sensor and the external disturbances
+on its airframe. The plume the sensor samples is shared with the ground station and lives in
+:mod:`protocol.plume`."""
 
 from sitl.environment.disturbance import (
     AXES,
@@ -11,8 +12,6 @@ from sitl.environment.disturbance import (
     parse_disturbance,
     total_wrench,
 )
-from sitl.environment.filament import FilamentPlume
-from sitl.environment.plume import GaussianPlume, pasquill_gifford_sigmas, plume_from_section
 from sitl.environment.sensor import GasSensor
 
 __all__ = [
@@ -20,13 +19,9 @@ __all__ = [
     "ConstantDisturbance",
     "Disturbance",
     "DisturbanceError",
-    "FilamentPlume",
     "GasSensor",
-    "GaussianPlume",
     "GustDisturbance",
     "SquareWaveDisturbance",
     "parse_disturbance",
-    "pasquill_gifford_sigmas",
-    "plume_from_section",
     "total_wrench",
 ]

@@ -9,8 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.environment.filament import FilamentPlume
-from sitl.environment.plume import GaussianPlume
+from protocol.plume import Plume
 
 __all__ = ["FAULTS", "GasSensor"]
 
@@ -35,7 +34,7 @@ class GasSensor:
     reading's C (the sensor has sat there since switch-on).
     """
 
-    plume: GaussianPlume | FilamentPlume
+    plume: Plume
     noise_rel: float = 0.0
     noise_abs: float = 0.0
     seed: int = 0

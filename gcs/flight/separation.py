@@ -13,6 +13,11 @@ which a PD loop flies that speed. Drones therefore slow down as they near each o
 ``separation_m`` apart, and are pushed back out when closer (the cap goes negative). They
 keep sliding freely sideways. It needs only reported positions, so it behaves the same for
 SITL and for real autopilots. The targets stay inside the search box.
+
+Vehicles the GCS does not steer (lost, in a failsafe, climbing or landing on their own) are
+obstacles: they are not moved, and each may carry a keep-out radius (a lost one's last
+position grown by its top speed times the position's age, gcs/flight/targets.py) that the
+steered drones keep ``separation_m`` clear of.
 """
 
 from __future__ import annotations
@@ -49,7 +54,12 @@ class SeparationGuard:
     passes: int = 3
 
     def apply(
-        self, targets: np.ndarray, positions: np.ndarray, leader: int | None = None
+        self,
+        targets: np.ndarray,
+        positions: np.ndarray,
+        leader: int | None = None,
+        steered: np.ndarray | None = None,
+        radii_m: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Safe targets for this tick.
 
@@ -63,6 +73,10 @@ class SeparationGuard:
             drawn toward that same point, make room: first, every other target closer than
             ``separation_m`` to the leader's target is moved out to that distance (see
             :meth:`_room_for_leader`).
+        steered : (N,) bool, the drones whose targets are sent (default: all). The others
+            are obstacles only: their rows come back unchanged.
+        radii_m : (N,) keep-out radius of each drone, m (default 0): the others keep
+            ``separation_m`` from the sphere, not from the point.
 
         Returns
         -------
@@ -86,7 +100,11 @@ class SeparationGuard:
             roomed = self._room_for_leader(out, positions, leader, free_axes)
             changed = ~np.all(np.isclose(roomed, out), axis=1)
             out = np.clip(roomed, lo, hi)
-        units, caps, near = self._constraints(positions, leader, free_axes)
+        n = len(out)
+        steered = np.ones(n, bool) if steered is None else np.asarray(steered, bool)
+        radii = np.zeros(n) if radii_m is None else np.asarray(radii_m, float)
+        units, caps, near = self._constraints(positions, leader, free_axes, radii)
+        near &= steered[:, None]  # an obstacle's own step is never projected
         guarded = near.any(axis=1)
         step = out - positions
         columns = np.flatnonzero(near.any(axis=0))
@@ -104,7 +122,9 @@ class SeparationGuard:
         safe = np.clip(positions + step, lo, hi)
         moved_here = guarded & ~np.all(np.isclose(safe, out), axis=1)
         out[moved_here] = safe[moved_here]
-        return out, changed | moved_here
+        changed |= moved_here
+        out[~steered] = np.asarray(targets, float)[~steered]
+        return out, changed & steered
 
     def _room_for_leader(
         self, targets: np.ndarray, positions: np.ndarray, leader: int, free_axes: np.ndarray
@@ -138,11 +158,16 @@ class SeparationGuard:
         return out
 
     def _constraints(
-        self, positions: np.ndarray, leader: int | None, free_axes: np.ndarray
+        self,
+        positions: np.ndarray,
+        leader: int | None,
+        free_axes: np.ndarray,
+        radii: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For every ordered pair (i, j): the unit vector from i toward j in the box's free
         axes (drones on top of each other separate along east, by index), the cap on i's
-        step along it, and whether j is i's neighbour (closer than ``range_m``)."""
+        step along it (from the gap to j's keep-out sphere of radius ``radii[j]``), and
+        whether j is i's neighbour (its sphere closer than ``range_m``)."""
         n = len(positions)
         free = free_axes.astype(float)
         diff = positions[None, :, :] - positions[:, None, :]  # [i, j] = p_j - p_i
@@ -163,5 +188,6 @@ class SeparationGuard:
         own_sep = np.full(n, self.separation_m)
         if leader is not None:
             own_sep[leader] = 0.5 * self.separation_m
-        caps = (self.k_pd / self.approach_time_s) * (gaps - own_sep[:, None])
-        return units, caps, gaps < self.range_m
+        clear = gaps - radii[None, :]  # [i, j]: i's distance to j's keep-out sphere
+        caps = (self.k_pd / self.approach_time_s) * (clear - own_sep[:, None])
+        return units, caps, clear < self.range_m

@@ -1,31 +1,21 @@
 """The Gaussian plume (3.6), placed in the NED mission frame.
 
-Plume frame (ERRATA.md "Frames"): origin at the base of the stack, x downwind, y crosswind
-(y = z x x, to the left looking downwind), z up; the stack's outlet is at (0, 0, H). The
-mission frame is NED: the stack's base sits at ``source_ned`` and the wind blows toward
-``wind_to_deg`` (degrees clockwise from north).
+Plume frame (ERRATA.md "Frames"; :func:`protocol.plume.field.plume_frame`): origin at the base
+of the stack, x downwind, y crosswind (y = z x x, to the left looking downwind), z up; the
+stack's outlet is at (0, 0, H). The mission frame is NED: the stack's base sits at
+``source_ned`` and the wind blows toward ``wind_to_deg`` (degrees clockwise from north).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from sitl.environment.filament import FilamentPlume
+from protocol.plume.field import box_maximum, plume_frame
 
-__all__ = [
-    "STABILITY_CLASSES",
-    "GaussianPlume",
-    "box_maximum",
-    "pasquill_gifford_sigmas",
-    "plume_frame",
-    "plume_from_section",
-]
+__all__ = ["STABILITY_CLASSES", "GaussianPlume", "pasquill_gifford_sigmas"]
 
 # Briggs (1973) open-country fits to the Pasquill-Gifford curves, as tabulated in D. B. Turner,
 # "Workbook of Atmospheric Dispersion Estimates", 2nd ed. (1994), valid for 100 m < x < 10 km
@@ -40,45 +30,6 @@ STABILITY_CLASSES: dict[str, tuple[float, float, float, float, float]] = {
     "E": (0.06, 1e-4, 0.03, 3e-4, -1.0),
     "F": (0.04, 1e-4, 0.016, 3e-4, -1.0),
 }
-
-
-def plume_frame(
-    points_ned: np.ndarray, source_ned: tuple[float, float, float], wind_to_deg: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """NED mission-frame points (..., 3), m, to plume-frame (x downwind, y crosswind, z up)
-    arrays, m, for a stack base at ``source_ned`` and wind toward ``wind_to_deg``."""
-    rel = np.asarray(points_ned, dtype=float) - np.asarray(source_ned, dtype=float)
-    w = math.radians(wind_to_deg)
-    cw, sw = math.cos(w), math.sin(w)
-    return rel[..., 0] * cw + rel[..., 1] * sw, rel[..., 0] * sw - rel[..., 1] * cw, -rel[..., 2]
-
-
-def box_maximum(
-    field: Callable[[np.ndarray], np.ndarray],
-    min_ned: tuple[float, float, float],
-    max_ned: tuple[float, float, float],
-) -> tuple[tuple[float, float, float], float]:
-    """The strongest point of a vectorised ``field`` ((..., 3) NED m -> (...)) inside the box
-    [min_ned, max_ned] and its value: a 41-point grid per axis, then bounded refinement
-    (scipy L-BFGS-B) from the grid's best point."""
-    from scipy.optimize import minimize
-
-    lo, hi = np.asarray(min_ned, float), np.asarray(max_ned, float)
-    axes = [np.linspace(a, b, 41) if b > a else np.array([a]) for a, b in zip(lo, hi, strict=False)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    values = field(grid)
-    start = grid.reshape(-1, 3)[int(np.argmax(values))]
-    peak = values.max()
-    scale = peak if peak > 0.0 else 1.0
-    result = minimize(
-        lambda p: -float(field(p[None, :])[0]) / scale,
-        start,
-        bounds=list(zip(lo, hi, strict=True)),
-        method="L-BFGS-B",
-        options={"ftol": 1e-15, "gtol": 1e-12},
-    )
-    best = tuple(float(v) for v in result.x)
-    return best, float(field(np.array([best]))[0])  # type: ignore[return-value]
 
 
 def pasquill_gifford_sigmas(stability_class: str, x_m: float) -> tuple[float, float]:
@@ -109,7 +60,7 @@ class GaussianPlume:
 
     The field is steady, so the methods every plume offers (``concentration_at`` at a sim
     time, ``mean_concentration``, ``true_maximum``, ``steady_equivalent``; see
-    :class:`sitl.environment.filament.FilamentPlume`) all give this one field.
+    :class:`protocol.plume.filament.FilamentPlume`) all give this one field.
     """
 
     model = "gaussian"  # the scenario's [plume] model (a class attribute, not a field)
@@ -213,14 +164,3 @@ class GaussianPlume:
         (:func:`box_maximum`); for constant sigmas in a plane of fixed downwind distance it
         is (y 0, z H)."""
         return box_maximum(self.concentration_grid, min_ned, max_ned)
-
-
-def plume_from_section(section: object) -> GaussianPlume | FilamentPlume:
-    """The plume a scenario's ``[plume]`` section describes (same field names): a
-    :class:`GaussianPlume`, or for ``model = "filament"`` a
-    :class:`~sitl.environment.filament.FilamentPlume`."""
-    if getattr(section, "model", "gaussian") == "filament":
-        from sitl.environment.filament import FilamentPlume
-
-        return FilamentPlume.from_section(section)
-    return GaussianPlume(**{f.name: getattr(section, f.name) for f in fields(GaussianPlume)})

@@ -48,8 +48,9 @@ from typing import Any
 
 import numpy as np
 
+from protocol.plume.field import box_maximum, plume_frame
+from protocol.plume.gaussian import GaussianPlume
 from protocol.scenario import FILAMENT_DEFAULTS, filament_problems
-from sitl.environment.plume import GaussianPlume, box_maximum, plume_frame
 
 __all__ = ["FilamentPlume"]
 
@@ -300,7 +301,7 @@ class FilamentPlume:
         self, min_ned: tuple[float, float, float], max_ned: tuple[float, float, float]
     ) -> tuple[tuple[float, float, float], float]:
         """The strongest point of the time-averaged field inside the box and its value: the
-        truth a search of this plume is judged by (:func:`~sitl.environment.plume.box_maximum`)."""
+        truth a search of this plume is judged by (:func:`~protocol.plume.field.box_maximum`)."""
         return box_maximum(self.mean_concentration, min_ned, max_ned)
 
 
