@@ -215,6 +215,13 @@ def decode(key: str, data: bytes) -> BusMessage:
     return BusMessage(kind, match["fleet"], doc)
 
 
+# A zenoh session lasts this long without a word from its peer (zenoh's default: 10 s): a
+# ground station stopped for half a minute (SIGSTOP, a laptop lid) finds its vehicles'
+# sessions, and the lockstep clock's messages on them, where it left them. (A peer whose
+# process ends closes its socket: that is seen at once, whatever the lease.)
+LONG_LEASE = {"transport/link/tx/lease": "120000"}
+
+
 def joiner_config(spec: str) -> dict[str, str]:
     """zenoh config entries (key: JSON5 value, for ``zenoh.Config.insert_json5``) for a
     process that joins the bus at ``--zenoh`` endpoint ``spec`` (``tcp/HOST:PORT``, or the
@@ -229,4 +236,5 @@ def joiner_config(spec: str) -> dict[str, str]:
         "scouting/multicast/enabled": "false",
         "listen/endpoints": "[]",
         "connect/endpoints": json.dumps([spec.removeprefix(CONNECT_PREFIX)]),
+        **LONG_LEASE,
     }

@@ -200,7 +200,8 @@ class LockstepClock(MissionClock):
     adds the barrier's figures to :meth:`report`. ``open_waits`` counts the :meth:`wait_for`
     calls under way (something waits on a message, not only on the clock) and
     :meth:`next_wake_s` is the earliest deadline: the barrier may grant several steps at
-    once only while nothing waits on a message, and never past that deadline."""
+    once only while nothing waits on a message, and never past that deadline. While
+    :meth:`to_thread` computes, the barrier grants nothing (:meth:`computed`)."""
 
     lockstep = True
 
@@ -208,6 +209,8 @@ class LockstepClock(MissionClock):
         super().__init__(1.0)
         self.barrier_report: Callable[[], dict[str, Any]] | None = None
         self.open_waits = 0
+        self._computing = 0  # to_thread calls under way
+        self._computed: asyncio.Event | None = None  # set while none is (made on the loop)
         # (deadline, order, future, idle): idle ones (:meth:`idle`) set no deadline
         self._sleepers: list[tuple[float, int, asyncio.Future, bool]] = []
         self._order = itertools.count()
@@ -288,9 +291,29 @@ class LockstepClock(MissionClock):
         await self.sleep(wall_s)
 
     async def to_thread(self, fn: Callable[..., T], *args: Any) -> T:
-        """``fn(*args)`` right here: the barrier waits for it (sim time stands still while
-        the ground station computes, as it must for the run to repeat)."""
-        return fn(*args)
+        """``fn(*args)`` in a worker thread while sim time stands still: the barrier grants
+        no round until it returns (:meth:`computed`), as it must for the run to repeat, and
+        the event loop stays free meanwhile (a source fit takes 0.1-1 s)."""
+        if self._computed is None:
+            self._computed = asyncio.Event()
+        self._computing += 1
+        self._computed.clear()
+        try:
+            return await asyncio.to_thread(fn, *args)
+        finally:
+            self._computing -= 1
+            if not self._computing:
+                self._computed.set()
+
+    @property
+    def computing(self) -> bool:
+        """A :meth:`to_thread` call is under way."""
+        return self._computing > 0
+
+    async def computed(self) -> None:
+        """Until no :meth:`to_thread` call is under way."""
+        if self._computing:
+            await self._computed.wait()
 
     def sim_wall_ratio(self) -> float | None:
         wall = self.elapsed_wall() - (self._first[1] if self._first else 0.0)

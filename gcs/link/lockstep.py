@@ -60,6 +60,7 @@ WAKE_EVERY_WALL_S = 0.25  # while gathering: heartbeats to udpout vehicles this 
 DROP_AFTER_WALL_S = 5.0  # a member silent this long leaves the barrier (generous: a busy
 #                          machine may starve a process for a second or two)
 DRAIN_TIMEOUT_WALL_S = 0.5  # no message came for this long while some are due: those are lost
+HELD_WALL_S = 0.25  # a wait that woke this much late: the ground station itself was held
 MERGE_MAX_S = 1.0  # the most sim seconds one round grants while nothing waits on a message
 MAX_SETTLE_PASSES = 10_000  # event-loop passes the mission may take after a round
 
@@ -220,11 +221,16 @@ class LockstepAuthority:
         self._readies[int(payload["sysid"])] = payload
         self._changed.set()
 
-    async def _changes(self, timeout_s: float) -> None:
-        """Wait for a message or an answer (or ``timeout_s`` wall seconds)."""
+    async def _changes(self, timeout_s: float) -> float:
+        """Wait for a message or an answer (or ``timeout_s`` wall seconds); returns how much
+        later than that the loop woke (wall s): time the ground station itself was held
+        (SIGSTOP, a starved machine), for which no vehicle's silence counts."""
         self._changed.clear()
+        timeout_s = max(0.0, timeout_s)
+        start = time.monotonic()
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._changed.wait(), max(0.0, timeout_s))
+            await asyncio.wait_for(self._changed.wait(), timeout_s)
+        return max(0.0, time.monotonic() - start - timeout_s)
 
     def _sent_to(self, sysid: int) -> int | None:
         """MAVLink messages the ground station has sent vehicle ``sysid`` that it can have
@@ -311,7 +317,8 @@ class LockstepAuthority:
         return ends
 
     async def _wait_ready(self, seq: int, members: list[int]) -> None:
-        """Until every member has answered ``seq``; drop those silent DROP_AFTER_WALL_S."""
+        """Until every member has answered ``seq``; drop those silent DROP_AFTER_WALL_S (of
+        wall time the ground station was awake: stopped 30 s itself, it drops no one)."""
         deadline = time.monotonic() + DROP_AFTER_WALL_S
         while True:
             waiting = [s for s in members if self._readies.get(s, {}).get("seq") != seq]
@@ -325,7 +332,8 @@ class LockstepAuthority:
                     self.on_event(f"lockstep: vehicle {sysid} silent for {DROP_AFTER_WALL_S:g} "
                                   "wall s; left out of the barrier")  # fmt: skip
                 break
-            await self._changes(deadline - time.monotonic())
+            if await self._changes(deadline - time.monotonic()) > HELD_WALL_S:
+                deadline = time.monotonic() + DROP_AFTER_WALL_S  # silence counts from now
         times = [self._readies[s]["t_s"] for s in members if s in self.members]
         if times:
             self.stats.skew_max_s = max(self.stats.skew_max_s, max(times) - min(times))
@@ -360,7 +368,8 @@ class LockstepAuthority:
                     log.warning("lockstep: %d message(s) from vehicle %d never came", missing,
                                 sysid)  # fmt: skip
                 return
-            await self._changes(deadline - time.monotonic())
+            if await self._changes(deadline - time.monotonic()) > HELD_WALL_S:
+                deadline = time.monotonic() + DRAIN_TIMEOUT_WALL_S  # it reads from now on
 
     async def _deliver(self, ends: list[float]) -> None:
         """The round is over: step by step, sim time becomes the step's end and the
@@ -403,13 +412,19 @@ class LockstepAuthority:
         """Let the mission run until it has nothing left to run (only then is everything
         it sends for this round sent): until a pass of the event loop in which nothing but
         this task's own yield was scheduled (gcs/link/event_loop.py; every callback that was
-        ready ran before that yield came round); at most MAX_SETTLE_PASSES passes."""
+        ready ran before that yield came round), at most MAX_SETTLE_PASSES passes, and no
+        computation of the mission's is under way in a thread (LockstepClock.to_thread:
+        sim time stands still until it returns, and then the mission runs on)."""
         loop = self._loop
-        for _ in range(MAX_SETTLE_PASSES):
-            before = loop.scheduled
-            await asyncio.sleep(0)  # one call_soon: this task's next step
-            if loop.scheduled - before <= 1:
+        while True:
+            for _ in range(MAX_SETTLE_PASSES):
+                before = loop.scheduled
+                await asyncio.sleep(0)  # one call_soon: this task's next step
+                if loop.scheduled - before <= 1:
+                    break
+            if not self.clock.computing:
                 return
+            await self.clock.computed()
 
     async def _pace(self, until_s: float) -> None:
         """``--speedup K``: no faster than K sim seconds per wall second since the pace's

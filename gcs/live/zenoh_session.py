@@ -26,7 +26,7 @@ from typing import Literal
 
 import zenoh
 
-from protocol.bus import CONNECT_PREFIX, joiner_config
+from protocol.bus import CONNECT_PREFIX, LONG_LEASE, joiner_config
 
 __all__ = ["JOIN_WAIT_WALL_S", "BusError", "HeldPort", "bus_config", "check_endpoint",
            "hold_free_port", "hold_listen_port", "open_config", "open_session"]  # fmt: skip
@@ -60,8 +60,11 @@ def check_endpoint(endpoint: str, option: str = "--zenoh") -> str:
 
 def _drop_fast(conf: zenoh.Config) -> zenoh.Config:
     """A stalled subscriber makes this process drop what it sends at once (50 us) instead
-    of waiting the default 1 ms per message."""
+    of waiting the default 1 ms per message; its sessions outlive a long stall of either
+    side (protocol/bus.py LONG_LEASE)."""
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "50")
+    for key, value in LONG_LEASE.items():
+        conf.insert_json5(key, value)
     return conf
 
 
