@@ -78,6 +78,7 @@ def mission_summary(mission: Summarised, estimate: SourceEstimate | None) -> dic
         "gcs_failsafe": {str(p.vehicle.sysid): p.gcs_failsafe for p in m.particles},
         "gcs_tick_late_ms": _lateness_ms(m.record.tick_late_s),
         "gcs_loop_stall_max_ms": round(1000.0 * m.loop_stalls.max_s, 1),  # gcs/loop_stall.py
+        "gcs_loop_stall_p99_ms": round(1000.0 * m.loop_stalls.p99_s(), 1),
         # the longest wall time between two heartbeats of any vehicle (outages included)
         "heartbeat_gap_max_wall_s": round(
             max((p.vehicle.state.heartbeat_gap_max_wall_s for p in m.particles), default=0.0), 3

@@ -106,7 +106,8 @@ def test_a_drone_inside_a_keep_out_sphere_is_pushed_out():
 def test_keep_out_grows_with_the_position_age_up_to_how_far_the_vehicle_can_have_got():
     """Last heard at rest 10 m up, 4 m short of the last target it was sent, top speed
     5 m/s: in GUIDED (or braking, or with no failsafe) it can be at most OVERSHOOT * 4 m
-    beyond where it was, plus the separation; landing, also anywhere down its column;
+    beyond where it was (the guard keeps the separation from that); landing, also anywhere
+    down its column;
     returning home or with its failsafe not known, LOST_KEEP_OUT_MAX_M."""
     p = _particle(1, (0.0, 0.0, -10.0), (0.0, 4.0, -10.0), age_s=0.5)
     p.top_speed_m_s = 5.0
@@ -118,7 +119,7 @@ def test_keep_out_grows_with_the_position_age_up_to_how_far_the_vehicle_can_have
     p.vehicle.age_s = 2.0  # 1 s beyond fresh: 5 m at top speed
     assert sender.keep_out_m(p) == pytest.approx(5.0)
     p.vehicle.age_s = 60.0
-    reach = OVERSHOOT * 4.0 + 2.0
+    reach = OVERSHOOT * 4.0
     assert sender.keep_out_m(p) == pytest.approx(reach)
     p.gcs_failsafe = {"action": "off"}
     assert sender.keep_out_m(p) == pytest.approx(reach)
@@ -257,3 +258,21 @@ def test_a_vehicle_without_fs_options_is_flown_with_a_warning():
     report, said = _set(ParamVehicle(missing=("FS_OPTIONS",)))
     assert report["action"] == "brake" and report["FS_OPTIONS"] is None
     assert said[0].startswith("vehicle 3: parameter FS_OPTIONS not answered: a GCS failsafe")
+
+
+def test_the_column_of_a_vehicle_waiting_to_climb_is_cleared():
+    """Vehicle 1 waits on the ground to climb; vehicle 2 hovers 1 m aside of its column, 10 m
+    up. The column's point at 2's altitude is an obstacle 1 m wider than the 2 m clearance
+    a climb waits for: the cap on 2's step toward it is 0.5 / 1.5 * (1 - 1 - 2) = -2/3 m."""
+    waiting = _particle(1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), phase="climb wait")
+    waiting.vehicle.state.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+    hovering = _particle(2, (0.0, 1.0, -10.0), (0.0, 1.0, -10.0))
+    sender = _sender([waiting, hovering])
+    sender.tick()
+    assert hovering.vehicle.sent[-1] == pytest.approx((0.0, 1.0 + 2.0 / 3.0, -10.0))
+    assert not waiting.vehicle.sent
+    waiting.phase = "recovery"  # it has climbed and holds: no column kept any more
+    waiting.vehicle.state.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+    waiting.vehicle.position_ned = (0.0, -20.0, -10.0)
+    sender.tick()
+    assert hovering.vehicle.sent[-1] == pytest.approx((0.0, 1.0, -10.0))

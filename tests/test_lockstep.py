@@ -44,7 +44,13 @@ final_action = "{final_action}"
 """
 ITERATION = re.compile(r"iteration +(\d+)/\d+")
 # summary.json keys that measure wall time and so differ between two identical runs
-WALL_KEYS = {"wall_time_s", "sim_wall_ratio", "heartbeat_gap_max_wall_s", "gcs_loop_stall_max_ms"}
+WALL_KEYS = {
+    "wall_time_s",
+    "sim_wall_ratio",
+    "heartbeat_gap_max_wall_s",
+    "gcs_loop_stall_max_ms",
+    "gcs_loop_stall_p99_ms",
+}
 CLOCK_WALL_KEYS = {"round_wall_ms"}
 CLOCK_SCHEDULE_KEYS = {"rounds"}  # grants: fewer when steps merge, the steps are the same
 # ``plumefleet ARGS`` with every lockstep round one step (gcs/link/lockstep.py MERGE_MAX_S)

@@ -292,3 +292,13 @@ def test_a_recording_that_fills_the_disk_leaves_the_mission_flying(tmp_path, sce
     assert "Traceback" not in err, err
     assert f"{out / 'recording.rrd'} is incomplete" in err, err
     assert "-- all vehicles landed and disarmed" in err, err
+
+
+def test_the_loop_stall_meter_s_99th_percentile_counts_the_short_naps_too():
+    meter = LoopStallMeter()
+    meter.naps, meter.held_s = 100, [0.5, 0.2]  # 98 naps on time, two held
+    assert meter.p99_s() == 0.2  # the 99th of 100, sorted (nearest rank)
+    meter.naps = 300  # 298 on time: the 297th of 300 overran nothing
+    assert meter.p99_s() == 0.0
+    meter.naps, meter.held_s = 100, [0.01 * k for k in range(1, 101)]  # every nap held
+    assert meter.p99_s() == pytest.approx(0.99)

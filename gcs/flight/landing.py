@@ -16,7 +16,7 @@ import numpy as np
 
 from gcs.flight.context import FlightContext
 from gcs.flight.link_watch import LinkWatch
-from gcs.flight.members import Particle, airborne, flies_guided, mode_name
+from gcs.flight.members import Particle, flies_guided, mode_name
 from gcs.flight.recovery import Recovery
 from gcs.flight.takeoff import START_TIMEOUT_SIM_S, TakeOff
 from gcs.link.vehicle_link import CommandFailed, VehicleLink
@@ -67,13 +67,13 @@ class Landing:
         self.recovery = recovery
 
     def _landing_spots(self) -> dict[int, np.ndarray]:
-        """:func:`landing_spots` for the swarm's drones, clear of every other airborne
-        vehicle's column (one in LAND or RTL, its failsafe having run, comes down where it
-        is; one in BRAKE keeps its column until it is taken back)."""
+        """:func:`landing_spots` for the swarm's drones, clear of every other vehicle's
+        column (one in LAND or RTL, its failsafe having run, comes down where it is; one in
+        BRAKE keeps its column until it is taken back; one on the ground stands there)."""
         ctx = self.ctx
         active = ctx.active()
-        others = [p for p in ctx.particles if not p.active and airborne(p.vehicle)
-                  and p.vehicle.state.position_local is not None]  # fmt: skip
+        others = [p for p in ctx.particles  # in the air or on the ground: a column taken
+                  if not p.active and p.vehicle.state.position_local is not None]  # fmt: skip
         pos = ctx.fleet.positions([p.vehicle.sysid for p in [*active, *others]])
         spacing = 2.0 * max(ctx.scenario.mission.separation_m, 1.0)
         own = np.array([not flies_guided(p.vehicle) for p in active] + [True] * len(others))

@@ -17,12 +17,23 @@ from gcs.link.vehicle_link import VehicleLink
 from protocol.mavlink import mavlink as mav
 from protocol.modes import CopterMode
 
-__all__ = ["STEERED_PHASES", "MissionFailed", "Particle", "airborne", "flies_guided", "mode_name"]
+__all__ = [
+    "COLUMN_PHASES",
+    "STEERED_PHASES",
+    "MissionFailed",
+    "Particle",
+    "airborne",
+    "flies_guided",
+    "mode_name",
+]
 
 # The vehicle phases whose target the sender sends (gcs/flight/targets.py); in every other
 # phase (take-off climb, lost, landing, failsafe) the vehicle flies on its own and is only
 # an obstacle to the others.
 STEERED_PHASES = frozenset({"go to start", "search", "recovery", "landing spread"})
+# The vehicle phases that keep the column above the vehicle clear: waiting on the ground to
+# climb, and climbing (the others are kept out of it, gcs/flight/targets.py).
+COLUMN_PHASES = frozenset({"climb wait", "climb"})
 DEFAULT_TOP_SPEED_M_S = 10.0  # a vehicle that does not say (ArduCopter's WPNAV_SPEED max 20)
 
 

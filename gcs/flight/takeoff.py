@@ -143,6 +143,8 @@ class TakeOff:
         where, to = ("above", "climb") if above else ("below", "land")
         end = clock.now() + COLUMN_TIMEOUT_SIM_S
         said = False
+        if above:
+            p.phase = "climb wait"  # the sender keeps the others out of its column
         while (blocker := self.targets.in_column(p, above, clear_m)) is not None:
             if not said:
                 self.ctx.event(f"vehicle {p.vehicle.sysid}: vehicle {blocker} is {where} it; "

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from gcs.flight.context import FlightContext
-from gcs.flight.members import STEERED_PHASES, Particle, airborne
+from gcs.flight.members import COLUMN_PHASES, STEERED_PHASES, Particle, airborne
 from gcs.flight.separation import SeparationGuard
 
 __all__ = ["TargetSender"]
@@ -32,6 +32,11 @@ POSITION_FRESH_MIN_WALL_S = 0.3  # ... and at least 0.3 wall s (a fast run on a 
 STOP_TIME_S = 2.0  # a vehicle stops within this: BRAKE plans 2.0 s from 5 m/s (ArduCopter's)
 OVERSHOOT = 1.5  # a PD loop of damping 0.35 overshoots a step by about 30 %: half again, to be safe
 LOST_KEEP_OUT_MAX_M = 30.0  # a vehicle returning home, or with a failsafe not known
+COLUMN_MARGIN_M = 1.0  # a kept column is this much wider than the clear one a climb waits for
+# A vehicle unheard this long (sim s) is no longer kept out of: its process or its radio is
+# gone for good, as far as the mission can tell (ArduPilot's AP_Avoidance likewise drops
+# obstacles it has not heard of for a while). A braked one would still hover there.
+OBSTACLE_FORGET_SIM_S = 30.0
 
 
 class TargetSender:
@@ -69,7 +74,7 @@ class TargetSender:
         pos = np.array(v.position_ned)
         goal = self._sent.get(v.sysid, pos)
         reach = OVERSHOOT * float(np.linalg.norm(goal - pos))
-        reach += STOP_TIME_S * math.hypot(*v.state.velocity_ned) + self.guard.separation_m
+        reach += STOP_TIME_S * math.hypot(*v.state.velocity_ned)
         action = p.gcs_failsafe.get("action")
         if action == "land":
             reach = max(reach, -float(pos[2]))  # its column, down to the mission's ground
@@ -100,23 +105,43 @@ class TargetSender:
         record the closest approach."""
         known = [p for p in self.ctx.particles
                  if p.vehicle.state.position_local is not None
-                 and (airborne(p.vehicle) or p.phase in STEERED_PHASES)]  # fmt: skip
+                 and (airborne(p.vehicle) or p.phase in STEERED_PHASES)
+                 and p.vehicle.position_heard_s() <= OBSTACLE_FORGET_SIM_S]  # fmt: skip
         if not known:
             return
         pos = self.ctx.fleet.positions([p.vehicle.sysid for p in known])
         steered = np.array([p.phase in STEERED_PHASES for p in known], dtype=bool)
-        if steered.any() and len(known) >= 2:
+        columns = self._column_points(pos[steered])
+        if steered.any() and len(known) + len(columns) >= 2:
             targets = np.where(steered[:, None], np.array([p.target for p in known]), pos)
-            radii = np.array([self.keep_out_m(p) for p in known])
+            radii = np.array([self.keep_out_m(p) for p in known]
+                             + [COLUMN_MARGIN_M] * len(columns))  # fmt: skip
             lead = next((i for i, p in enumerate(known) if p.vehicle.sysid == self.leader), None)
-            safe, _ = self._guard_for(targets[steered]).apply(targets, pos, lead, steered, radii)
+            every = np.vstack([pos, columns]) if len(columns) else pos
+            guard = self._guard_for(targets[steered])
+            safe, _ = guard.apply(np.vstack([targets, columns]) if len(columns) else targets,
+                                  every, lead, np.r_[steered, np.zeros(len(columns), bool)],
+                                  radii)  # fmt: skip
         else:
             safe = np.array([p.target for p in known])
-        for p, target in zip(known, safe, strict=True):
+        for p, target in zip(known, safe[: len(known)], strict=True):
             if p.phase in STEERED_PHASES:
                 p.vehicle.goto(tuple(float(x) for x in target), 0.0)
                 self._sent[p.vehicle.sysid] = target
         self._record(known, pos)
+
+    def _column_points(self, steered_pos: np.ndarray) -> np.ndarray:
+        """Obstacles that keep the columns of vehicles about to climb, or climbing, clear:
+        for each such column, its point at each steered vehicle's altitude (above the
+        column's foot), (M, 3) NED. A vehicle taken back from the ground climbs only once
+        its column is clear (gcs/flight/takeoff.py): these make the others clear it."""
+        feet = [
+            p.vehicle.position_ned
+            for p in self.ctx.particles
+            if p.phase in COLUMN_PHASES and p.vehicle.state.position_local is not None
+        ]
+        points = [(n, e, d) for n, e, foot_d in feet for d in steered_pos[:, 2] if d < foot_d]
+        return np.array(points, dtype=float).reshape(-1, 3)
 
     def _guard_for(self, proposals: np.ndarray) -> SeparationGuard:
         """The guard with its box widened to hold every proposal (landing spots, a vehicle
