@@ -38,11 +38,30 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs.launcher import free_tcp_port
 
-RUN_ALL_ARGS = ["--plot", "docs/fleet-scaling.png"]  # benchmarks/run_all.py: the README figure
+RUN_ALL_ARGS = ["--plot", "docs/fleet-scaling.png"]  # benchmarks/run_all.py: the docs' figure
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    (
+        "6 drones, lockstep `--speedup max`: drone-s per wall s",
+        "results.6.lockstep.drone_s_per_wall_s",
+    ),
+    ("24 drones, lockstep: drone-s per wall s", "results.24.lockstep.drone_s_per_wall_s"),
+    ("48 drones, lockstep: drone-s per wall s", "results.48.lockstep.drone_s_per_wall_s"),
+    ("96 drones, lockstep: drone-s per wall s", "results.96.lockstep.drone_s_per_wall_s"),
+    ("96 drones, lockstep: wall s of the whole mission", "results.96.lockstep.wall_time_s"),
+    ("48 drones, free at `--speedup 1`: sim/wall measured", "results.48.free.sim_wall_ratio"),
+    ("48 drones, free: GCS tick lateness p99, ms", "results.48.free.tick_late_ms.p99"),
+    ("48 drones, free: GCS tick lateness max, ms", "results.48.free.tick_late_ms.max"),
+    ("48 drones, free: vehicles lost", "results.48.free.lost"),
+    ("48 drones, free: closest pair, m", "results.48.free.min_separation_m"),
+]
+RUN_ALL_PLOT = "docs/fleet-scaling.png"  # benchmarks/run_all.py: the plot it writes
 PLUMEFLEET = str(Path(sys.executable).with_name("plumefleet"))  # the console script
 
 
@@ -158,7 +177,7 @@ def main() -> None:
         scenario = tmp / "scaling.toml"
         scenario.write_text(f'[pso]\nmax_iterations = {args.iterations}\n'
                             '[mission]\nfinal_action = "hold"\n')  # fmt: skip
-        for n in (int(s) for s in args.sizes.split(",")):
+        for n in tqdm([int(s) for s in args.sizes.split(",")], desc="fleet sizes", unit="size"):
             results[str(n)] = {}
             for mode in modes:
                 if mode == "free" and n > args.free_max:

@@ -34,6 +34,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs.child_process import die_with_parent
@@ -44,6 +46,21 @@ from gcs.runner import fly
 from gcs.search.starts import start_positions
 from protocol.scenario import load_scenario
 
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("6 drones at 2x: GCS CPU, outputs on / off", "results.6.ratio_gcs_cpu"),
+    ("6 drones: latest tick, outputs off, ms", "results.6.max_tick_late_ms.off"),
+    ("6 drones: latest tick, outputs on, ms", "results.6.max_tick_late_ms.on"),
+    (
+        "6 drones: Rerun child CPU-s per sim s (first run on)",
+        "results.6.on.0.rerun_child_cpu_per_sim_s",
+    ),
+    ("6 drones: recording, bytes (first run on)", "results.6.on.0.recording_bytes"),
+    ("24 drones at 0.5x: GCS CPU, outputs on / off", "results.24.ratio_gcs_cpu"),
+    ("24 drones: latest tick, outputs off, ms", "results.24.max_tick_late_ms.off"),
+    ("24 drones: latest tick, outputs on, ms", "results.24.max_tick_late_ms.on"),
+    ("24 drones: recording, bytes (first run on)", "results.24.on.0.recording_bytes"),
+]
 # a consumer of everything on the bus, so that every message is encoded and sent
 SUBSCRIBER = """
 import json, sys, time, zenoh
@@ -124,7 +141,8 @@ def main() -> None:
         tmp = Path(tmp_name)
         scenario_path = tmp / "bench.toml"
         scenario_path.write_text(f"[pso]\nmax_iterations = {args.iterations}\n")
-        for drones in (int(s) for s in args.sizes.split(",")):
+        for drones in tqdm([int(s) for s in args.sizes.split(",")], desc="fleet sizes",
+                           unit="size"):  # fmt: skip
             speedup = SPEEDUP.get(drones, 1.0)
             runs: dict[bool, list[dict]] = {False: [], True: []}
             for k in range(args.repeats):  # off, on, on, off, ...: drift hits both alike

@@ -30,6 +30,8 @@ import sys
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
@@ -40,6 +42,22 @@ from gcs.link import transport as transport_module  # noqa: E402
 from gcs.link.clock import MissionClock  # noqa: E402
 from gcs.link.fleet import Fleet  # noqa: E402
 
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("ours: CPU per datagram, us (round 1)", "rounds.0.ours.cpu_us_per_datagram"),
+    ("ours: CPU per datagram, us (round 2)", "rounds.1.ours.cpu_us_per_datagram"),
+    (
+        "pymavlink's parser: CPU per datagram, us (round 1)",
+        "rounds.0.pymavlink.cpu_us_per_datagram",
+    ),
+    (
+        "pymavlink's parser: CPU per datagram, us (round 2)",
+        "rounds.1.pymavlink.cpu_us_per_datagram",
+    ),
+    ("pymavlink's CPU over ours (median of rounds)", "ratio"),
+    ("ours: datagrams per wall s (round 1)", "rounds.0.ours.datagrams_per_wall_s"),
+    ("pieces of bad data counted (both alike)", "rounds.0.ours.malformed"),
+]
 SENDER = """
 import sys
 sys.path.insert(0, sys.argv[3])
@@ -114,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     decoders = {"ours": transport_module.FrameDecoder, "pymavlink": PymavlinkDecoder}
     rounds = []
-    for i in range(args.rounds):
+    for i in tqdm(range(args.rounds), desc="rounds", unit="round"):
         order = list(decoders) if i % 2 == 0 else list(decoders)[::-1]
         runs = {name: asyncio.run(_run(decoders[name], args.datagrams)) for name in order}
         assert runs["ours"]["malformed"] == runs["pymavlink"]["malformed"], runs

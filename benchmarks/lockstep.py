@@ -24,11 +24,31 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcs.launcher import free_tcp_port  # noqa: E402
 
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("lockstep `--speedup max`: whole command, s (run 1)", "runs.lockstep_max.0.command_wall_s"),
+    ("lockstep `--speedup max`: whole command, s (run 2)", "runs.lockstep_max.1.command_wall_s"),
+    (
+        "free-running `--speedup 1`: whole command, s (run 1)",
+        "runs.free_speedup_1.0.command_wall_s",
+    ),
+    ("free over lockstep wall time", "lockstep_vs_free"),
+    (
+        "lockstep: a round's median wall time, ms (run 1)",
+        "runs.lockstep_max.0.clock.round_wall_ms.median",
+    ),
+    ("lockstep paced at 5: sim s per wall s (run 1)", "runs.lockstep_paced_5.0.sim_wall_ratio"),
+    ("lockstep: largest clock skew at a barrier, s", "runs.lockstep_max.0.clock.skew_max_s"),
+    ("lockstep: messages lost", "runs.lockstep_max.0.clock.lost_messages"),
+    ("every lockstep run wrote the same samples.csv", "repeats"),
+]
 ROUNDS = 2
 ITERATIONS = 12
 PACE = 5.0
@@ -76,7 +96,7 @@ def main() -> int:
         options = {"lockstep_max": ("--lockstep", "--speedup", "max"),
                    "free_speedup_1": ("--free-running",),
                    f"lockstep_paced_{PACE:g}": ("--lockstep", "--speedup", str(PACE))}  # fmt: skip
-        for i in range(ROUNDS):
+        for i in tqdm(range(ROUNDS), desc="rounds", unit="round"):
             for name, clock in options.items():
                 runs[name].append(fly(scenario, Path(tmp) / f"{name}-{i}", *clock))
     pairs = zip(runs["lockstep_max"], runs["free_speedup_1"], strict=True)

@@ -26,12 +26,28 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcs.launcher import free_tcp_port  # noqa: E402
 
 RUN_ALL_ARGS: list[str] = []
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("merged rounds: whole command, s (median of seeds)", "median.merged.command_wall_s"),
+    ("merged: start-up, s", "median.merged.phases_wall_s.start_up_s"),
+    ("merged: search, s", "median.merged.phases_wall_s.search_s"),
+    ("merged: landing, s", "median.merged.phases_wall_s.landing_s"),
+    ("merged: rounds", "median.merged.rounds"),
+    ("single 20 ms steps: whole command, s", "median.single_steps.command_wall_s"),
+    ("single steps: rounds", "median.single_steps.rounds"),
+    ("single steps over merged (per seed, median)", "speedup_vs_single_steps"),
+    ("same samples.csv merged and single-step", "same_samples_as_single_steps"),
+    ("every seed under the target", "under_target"),
+    ("target, s", "target_wall_s"),
+]
 SEEDS = "1,2,3,4,5"
 TARGET_WALL_S = 8.0  # issue 10: the whole command under this
 SCENARIO = "paper, 6 drones, --lockstep --speedup max, take-off and landing included"
@@ -105,7 +121,7 @@ def main() -> int:
     load_before = os.getloadavg()
     runs: dict[str, list[dict]] = {"merged": [], "single_steps": []}
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in seeds:
+        for seed in tqdm(seeds, desc="seeds", unit="seed"):
             for name in runs:
                 runs[name].append(fly(Path(tmp) / f"{name}-{seed}", seed, name == "merged"))
     pairs = list(zip(runs["merged"], runs["single_steps"], strict=True))

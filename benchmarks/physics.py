@@ -26,11 +26,25 @@ import platform
 import statistics
 import time
 
+from tqdm import tqdm
+
 from sitl.control import Setpoint
 from sitl.dynamics import Plant
 from sitl.simulation import NATIVE, Simulation
 from sitl.vehicle import SERVICE_S
 
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("ours: steps per CPU s (compiled batch, median)", "steps_per_s"),
+    ("RotorPy: steps per CPU s", "rotorpy_steps_per_s"),
+    ("ours over RotorPy (median)", "ratio_median"),
+    ("the Python modules over RotorPy (median)", "python_ratio_median"),
+    ("real-time factor", "realtime_factor"),
+    ("plant alone (Python): steps per s", "plant_only_steps_per_s"),
+    ("ours: final error, m", "rounds.0.ours_final_error_m"),
+    ("RotorPy: final error, m", "rounds.0.rotorpy_final_error_m"),
+    ("compiled batch used", "compiled"),
+]
 SIM_SECONDS = 5.0
 PHYSICS_HZ = 1000
 CONTROL_EVERY = 2  # physics steps per controller update (500 Hz)
@@ -114,7 +128,7 @@ def plant_only() -> float:
 
 def main() -> None:
     rounds = []
-    for _ in range(ROUNDS):
+    for _ in tqdm(range(ROUNDS), desc="rounds", unit="round"):
         ours_sps, ours_err = ours(BATCH_STEPS)
         python_sps, python_err = ours(None)
         theirs_sps, theirs_err = rotorpy()

@@ -27,8 +27,8 @@ of the global best (best reading) and of the source fit's maximum, the smallest 
 beside the model's figure for the same seeds. ``--first-seed S`` flies seeds S..S+9 instead
 (a second, disjoint set: a method tuned to seeds 0-9 shows there); ``--planners`` and
 ``--scenarios`` fly a part. Unless ``--no-write`` or another first seed: writes the table
-into README.md between the markers (rows of cases this run did not fly are kept) and
-docs/planners.png (error against sim time; only from a run of every case and planner).
+into docs/planners.md between the markers (rows of cases this run did not fly are kept)
+and docs/planners.png (error against sim time; only from a run of every case and planner).
 Prints one JSON object (per cell also each seed's final error of the estimate).
 """
 
@@ -47,6 +47,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -67,7 +68,48 @@ ACCEL_XY, ACCEL_Z = 9.81 * math.tan(math.radians(30.0)), 4.0  # m/s^2
 NOISES = (0.0, 0.01, 0.05)
 SEEDS = range(10)
 RUN_ALL_ARGS = ["--check-real", "2"]  # benchmarks/run_all.py: the real missions too
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("paper, no noise, samples to 0.5 m: pso-gc", "cells.paper | 0.0 | pso-gc.close_samples"),
+    ("paper, no noise, samples to 0.5 m: gradient", "cells.paper | 0.0 | gradient.close_samples"),
+    ("paper, no noise, samples to 0.5 m: infotaxis", "cells.paper | 0.0 | infotaxis.close_samples"),
+    ("paper, 1 % noise, runs that found it (of 10): pso-gc", "cells.paper | 0.01 | pso-gc.success"),
+    (
+        "paper, 1 % noise, runs that found it (of 10): gradient",
+        "cells.paper | 0.01 | gradient.success",
+    ),
+    (
+        "paper, 1 % noise, final error, m: gradient",
+        "cells.paper | 0.01 | gradient.estimate_error_m",
+    ),
+    (
+        "moved 3D, no noise, runs that found it (of 10): pso-gc",
+        "cells.moved 3D | 0.0 | pso-gc.success",
+    ),
+    (
+        "moved 3D, no noise, runs that found it (of 10): gradient",
+        "cells.moved 3D | 0.0 | gradient.success",
+    ),
+    (
+        "unsteady, 1 % noise, runs that found it (of 10): pso-gc",
+        "cells.unsteady | 0.01 | pso-gc.success",
+    ),
+    (
+        "unsteady, 1 % noise, runs that found it (of 10): gradient",
+        "cells.unsteady | 0.01 | gradient.success",
+    ),
+    (
+        "unsteady, 1 % noise, runs that found it (of 10): infotaxis",
+        "cells.unsteady | 0.01 | infotaxis.success",
+    ),
+    (
+        "real mission, pso-gc, seed 0: error of the estimate, m",
+        "real_check.pso-gc.real.0.estimate_error_m",
+    ),
+]
+RUN_ALL_PLOT = "docs/planners.png"  # the plot it writes (benchmarks/run_all.py shows it)
 FOUND_M, CLOSE_M = 1.0, 0.5
+TABLE_PAGE = "docs/planners.md"  # its table lies between these markers there
 MARKERS = ("<!-- planners-benchmark:start -->", "<!-- planners-benchmark:end -->")
 SCENARIOS = {
     "paper": "paper",
@@ -292,22 +334,22 @@ def table(cells: dict[tuple[str, float, str], dict]) -> str:
     return "\n".join(lines)
 
 
-def write_readme(text: str) -> None:
-    """Put the table ``text`` between the README's markers (they must exist). Rows of the
+def write_table(text: str) -> None:
+    """Put the table ``text`` between the markers of TABLE_PAGE (they must exist). Rows of the
     table there whose (scenario, noise, planner) this run did not fly are kept, in place."""
-    readme = ROOT / "README.md"
-    body = readme.read_text("utf-8")
+    page = ROOT / TABLE_PAGE
+    body = page.read_text("utf-8")
     start, end = MARKERS
     pattern = re.compile(re.escape(start) + "\n(.*?)\n?" + re.escape(end), re.S)
     found = pattern.search(body)
     if not found:
-        raise SystemExit(f"README.md has no {start} ... {end} markers")
+        raise SystemExit(f"{TABLE_PAGE} has no {start} ... {end} markers")
     head, rule, *rows = text.splitlines()
     new = {_row_key(r): r for r in rows}
     old = [r for r in found.group(1).splitlines()[2:] if r.startswith("| ")]
     merged = [new.pop(_row_key(r), r) for r in old] + list(new.values())
     table_text = "\n".join([head, rule, *merged])
-    readme.write_text(pattern.sub(lambda _: f"{start}\n{table_text}\n{end}", body), "utf-8")
+    page.write_text(pattern.sub(lambda _: f"{start}\n{table_text}\n{end}", body), "utf-8")
 
 
 def _row_key(row: str) -> tuple[str, ...]:
@@ -353,7 +395,7 @@ def real_runs(planner: str, seeds: range) -> list[dict]:
     """Full ``plumefleet run`` missions on the paper scenario (--rerun off): the six sitl
     processes and the GCS, ``--lockstep --speedup max`` over a loopback zenoh bus."""
     out = []
-    for seed in seeds:
+    for seed in tqdm(seeds, desc=f"{planner} missions", unit="mission"):
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "gcs.cli", "run", "--planner", planner,
                    "--seed", str(seed), "--out", tmp, "--rerun", "off", "--lockstep",
@@ -399,7 +441,9 @@ def main() -> int:
     ]
     results: dict[tuple[str, float, str], list[dict]] = {}
     with multiprocessing.Pool(args.workers) as pool:
-        for label, noise, planner, _seed, r in pool.imap_unordered(_job, jobs):
+        runs = tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="fleet-model runs",
+                    unit="run")  # fmt: skip
+        for label, noise, planner, _seed, r in runs:
             results.setdefault((label, noise, planner), []).append(r)
     order = {(lb, nz, pl): None for lb, nz, pl, _ in jobs}
     cells = {k: summarise(results[k]) for k in order}
@@ -417,10 +461,10 @@ def main() -> int:
                 "real": real_runs(planner, range(args.check_real)),
                 "model": [{k: r[k] for k in keys} for r in model[: args.check_real]],
             }
-    if not args.no_write and args.first_seed == 0:  # the README's table is of seeds 0..
-        write_readme(table(cells))
+    if not args.no_write and args.first_seed == 0:  # the docs' table is of seeds 0..
+        write_table(table(cells))
         if len(order) == len(cases()) * len(PLANNERS):  # the figure needs every case
-            plot(results, ROOT / "docs/planners.png")
+            plot(results, ROOT / RUN_ALL_PLOT)
     for v in out["cells"].values():
         v.pop("trace", None)
     print(json.dumps(out, indent=1, default=str))

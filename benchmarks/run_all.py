@@ -1,4 +1,5 @@
-"""Run every benchmark in benchmarks/ and write benchmarks/RESULTS.md.
+"""Run every benchmark in benchmarks/, keep each one's JSON in benchmarks/results/ and write
+benchmarks/RESULTS.md from them.
 
 A benchmark is any ``benchmarks/*.py`` but this file and names starting with ``_``; each is
 run as ``python benchmarks/NAME.py [ARGS]`` from the project root, one after the other (never
@@ -10,17 +11,29 @@ Its medians and same-run baselines are its own; this only collects them, with th
 described (CPU model, cores, memory, Python, and the load average before and after each
 benchmark, since figures here are only comparable within one run).
 
-``python benchmarks/run_all.py [NAME ...] [--skip NAME ...] [--out FILE] [--timeout S]``:
-only those names (``physics`` or ``physics.py``), the file to write (default
-benchmarks/RESULTS.md), the longest one benchmark may take (default 1800 s; one that takes
-longer is stopped and reported as such). Exit code 1 when any benchmark failed, 2 for an
-unknown name, 0 otherwise.
+Each benchmark's record goes to ``benchmarks/results/NAME.json`` as soon as it ends: its
+arguments, wall time, load averages, the machine, when the run started and its whole JSON
+under ``result`` (or ``error``: why there is none). RESULTS.md is then rendered from every
+record in that directory (those of earlier runs too, each with its own date): the machine,
+and per benchmark its command, a short table of headline figures, its plot and a link to
+its JSON. The headline figures are the script's module-level ``HEADLINE = [("label",
+"path"), ...]``, a path being the keys and list indices into its JSON joined by dots
+(``results.6.lockstep.drone_s_per_wall_s``; a key may itself hold dots); its plot is
+``RUN_ALL_PLOT = "docs/NAME.png"``, a file it writes; both are literals read as RUN_ALL_ARGS is.
+
+``python benchmarks/run_all.py [NAME ...] [--skip NAME ...] [--out FILE] [--results DIR]
+[--timeout S] [--render-only]``: only those names (``physics`` or ``physics.py``), the file to
+write (default benchmarks/RESULTS.md), the records' directory (default benchmarks/results),
+the longest one benchmark may take (default 1800 s; one that takes longer is stopped and
+reported as such); ``--render-only`` runs nothing and renders FILE from DIR's records. Exit
+code 1 when any benchmark failed, 2 for an unknown name, 0 otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import datetime as dt
 import json
 import os
@@ -29,20 +42,31 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 
+def literal(script: Path, name: str, default: Any) -> Any:
+    """The value of the script's module-level ``name = <literal>`` (read, not imported);
+    ``default`` when it has none."""
+    for node in ast.parse(script.read_text()).body:
+        if isinstance(node, ast.Assign):
+            targets = node.targets
+        elif isinstance(node, ast.AnnAssign) and node.value is not None:
+            targets = [node.target]
+        else:
+            continue
+        if any(isinstance(t, ast.Name) and t.id == name for t in targets):
+            return ast.literal_eval(node.value)
+    return default
+
+
 def run_all_args(script: Path) -> list[str] | None:
     """The script's ``RUN_ALL_ARGS`` (a list of strings, or None: only when named); []."""
-    for node in ast.parse(script.read_text()).body:
-        if isinstance(node, ast.Assign) and any(
-            isinstance(t, ast.Name) and t.id == "RUN_ALL_ARGS" for t in node.targets
-        ):
-            value = ast.literal_eval(node.value)
-            return None if value is None else [str(v) for v in value]
-    return []
+    value = literal(script, "RUN_ALL_ARGS", [])
+    return None if value is None else [str(v) for v in value]
 
 
 def discover(names: list[str], skip: list[str]) -> list[Path]:
@@ -127,51 +151,125 @@ def run(script: Path, timeout_s: float) -> dict:
     return out
 
 
-def flatten(value: object, prefix: str = "") -> list[tuple[str, str]]:
-    """(dotted key, value) rows; lists of objects become one row per item."""
-    if isinstance(value, dict):
-        rows = []
-        for key, item in value.items():
-            rows += flatten(item, f"{prefix}.{key}" if prefix else str(key))
-        return rows
-    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-        rows = []
-        for i, item in enumerate(value):
-            rows += flatten(item, f"{prefix}[{i}]")
-        return rows
-    text = json.dumps(value) if isinstance(value, (list, bool)) or value is None else str(value)
-    return [(prefix, text)]
+def lookup(value: Any, path: str) -> Any:
+    """The figure at ``path`` in a benchmark's JSON: dict keys (the longest that matches,
+    since a key may hold dots) and list indices joined by dots. KeyError, IndexError or
+    ValueError when there is none."""
+    if not path:
+        return value
+    if isinstance(value, list):
+        head, _, rest = path.partition(".")
+        return lookup(value[int(head)], rest)
+    if not isinstance(value, dict):
+        raise KeyError(path)
+    key = max((k for k in value if path == k or path.startswith(f"{k}.")), key=len, default=None)
+    if key is None:
+        raise KeyError(path)
+    return lookup(value[key], path[len(key) + 1 :])
 
 
-def render(results: dict[str, dict], started: str) -> str:
+def fmt(value: Any) -> str:
+    """A figure as a table cell: four significant digits, thousands grouped, yes/no, "-"."""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:,.0f}" if abs(value) >= 1e4 else f"{value:.4g}"
+    if isinstance(value, int):
+        return f"{value:,}"
+    if isinstance(value, list):
+        return ", ".join(fmt(v) for v in value)
+    return str(value).replace("|", "\\|")
+
+
+def headline_rows(record: dict, script: Path) -> list[str]:
+    """The table of the script's HEADLINE figures in the record's result ([] without one)."""
+    headline = literal(script, "HEADLINE", []) if script.exists() else []
+    if not headline or "result" not in record:
+        return []
+    rows = ["| figure | value |", "| --- | --- |"]
+    for label, path in headline:
+        try:
+            cell = fmt(lookup(record["result"], path))
+        except (KeyError, IndexError, ValueError):
+            cell = f"not in this result (`{path}`)"
+        rows.append(f"| {label} | {cell} |")
+    return [*rows, ""]
+
+
+def machine_tables(records: list[dict]) -> list[str]:
+    """The machine table; one per machine, each naming its benchmarks, when they differ."""
+    groups: dict[str, list[dict]] = {}
+    for rec in records:
+        groups.setdefault(json.dumps(rec["machine"], sort_keys=True), []).append(rec)
+    lines = ["## Machine", ""]
+    for recs in groups.values():
+        if len(groups) > 1:
+            lines += [f"{', '.join(r['benchmark'] for r in recs)}:", ""]
+        lines += [
+            "| | |",
+            "| --- | --- |",
+            *(f"| {k} | {v} |" for k, v in recs[0]["machine"].items()),
+            "",
+        ]
+    return lines
+
+
+def benchmark_section(record: dict, out: Path, results_dir: Path) -> list[str]:
+    """One benchmark: its command, wall time and loads, headline figures, plot, JSON link."""
+    name = record["benchmark"]
+    script = HERE / f"{name}.py"
+    command = " ".join([f"python benchmarks/{name}.py", *record["args"]])
+    json_link = os.path.relpath(results_dir / f"{name}.json", out.parent)
+    lines = [f"## {name}", "",
+             f"`{command}`: {record['wall_s']:.1f} s wall (run of {record['run_started_utc']} "
+             f"UTC), load average {record['load_before']} before, {record['load_after']} "
+             f"after. Every figure: [{json_link}]({json_link}).", ""]  # fmt: skip
+    if "error" in record:
+        lines += [f"**Failed**: {record['error']}", ""]
+    lines += headline_rows(record, script)
+    plot = literal(script, "RUN_ALL_PLOT", None) if script.exists() else None
+    if plot and (ROOT / plot).exists():
+        lines += [f"![{name}]({os.path.relpath(ROOT / plot, out.parent)})", ""]
+    return lines
+
+
+def render(records: list[dict], out: Path, results_dir: Path) -> str:
+    """RESULTS.md from the records, sorted by benchmark name."""
+    runs = ", ".join(sorted({r["run_started_utc"] for r in records}))
     lines = [
         "# Benchmark results",
         "",
-        f"Written by `python benchmarks/run_all.py` on {started} (UTC). Each benchmark ran",
-        "alone, one after the other; its medians and same-run baselines are in its own rows (the",
-        "docstring of each script says what it measures). Absolute figures on a shared machine",
-        "swing between runs: compare the ratios measured in the same run.",
+        "Written by `python benchmarks/run_all.py` from its records in `benchmarks/results/`",
+        f"(runs started {runs} UTC). Each benchmark ran alone, one after the other. Below each",
+        "is a short table of its headline figures; its whole JSON, with every median and",
+        "same-run baseline, is the file linked beside it (the docstring of each script says",
+        "what it measures). Absolute figures on a shared machine swing between runs: compare",
+        "the ratios measured in the same run.",
         "",
-        "## Machine",
-        "",
-        "| | |",
-        "| --- | --- |",
-        *(f"| {k} | {v} |" for k, v in machine().items()),
-        "",
+        *machine_tables(records),
     ]
-    for name, res in results.items():
-        lines += [f"## {name}", ""]
-        command = " ".join([f"python benchmarks/{name}.py", *res["args"]])
-        lines.append(f"`{command}`: {res['wall_s']:.1f} s wall, load average "
-                     f"{res['load_before']} before, {res['load_after']} after.")  # fmt: skip
-        lines.append("")
-        if "error" in res:
-            lines += [f"**Failed**: {res['error']}", ""]
-        if "result" in res:
-            lines += ["| figure | value |", "| --- | --- |"]
-            lines += [f"| {k} | {v} |" for k, v in flatten(res["result"]) if k != "benchmark"]
-            lines.append("")
+    for rec in records:
+        lines += benchmark_section(rec, out, results_dir)
     return "\n".join(lines)
+
+
+def load_records(results_dir: Path) -> list[dict]:
+    """Every record in ``results_dir``, by benchmark name."""
+    return [json.loads(p.read_text()) for p in sorted(results_dir.glob("*.json"))]
+
+
+def time_left(scripts: list[Path], results_dir: Path) -> str:
+    """How long ``scripts`` took the last time (their records' wall times): the time left."""
+    took = []
+    for script in scripts:
+        path = results_dir / f"{script.stem}.json"
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            took.append(float(json.loads(path.read_text())["wall_s"]))
+    unknown = len(scripts) - len(took)
+    text = f"about {sum(took) / 60:.0f} min left by the last run's times"
+    return text + (f", {unknown} of them never timed" if unknown else "")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -179,19 +277,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", metavar="NAME")
     parser.add_argument("--skip", nargs="*", default=["soak"], metavar="NAME")
     parser.add_argument("--out", type=Path, default=HERE / "RESULTS.md")
+    parser.add_argument("--results", type=Path, default=HERE / "results", metavar="DIR")
     parser.add_argument("--timeout", type=float, default=1800.0, metavar="S")
+    parser.add_argument("--render-only", action="store_true", help="run nothing; render --out")
     args = parser.parse_args(argv)
-    started = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M")
-    results = {}
-    for script in discover(args.names, args.skip):
-        print(f"run_all: {script.name} ...", file=sys.stderr, flush=True)
-        results[script.stem] = res = run(script, args.timeout)
-        res["args"] = run_all_args(script) or []
-        print(f"run_all: {script.name} {res.get('error', 'ok')} ({res['wall_s']:.1f} s)",
-              file=sys.stderr, flush=True)  # fmt: skip
-    args.out.write_text(render(results, started) + "\n")
+    failed = False
+    if not args.render_only:
+        started = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M")
+        args.results.mkdir(parents=True, exist_ok=True)
+        scripts = discover(args.names, args.skip)
+        for k, script in enumerate(scripts, 1):
+            left = time_left(scripts[k - 1 :], args.results)
+            print(f"run_all: [{k}/{len(scripts)}] {script.name} ... ({left})", file=sys.stderr,
+                  flush=True)  # fmt: skip
+            res = run(script, args.timeout)
+            record = {"benchmark": script.stem, "args": run_all_args(script) or [],
+                      "run_started_utc": started, "machine": machine(), **res}  # fmt: skip
+            (args.results / f"{script.stem}.json").write_text(json.dumps(record, indent=1) + "\n")
+            failed |= "error" in res
+            print(f"run_all: {script.name} {res.get('error', 'ok')} ({res['wall_s']:.1f} s)",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    out, results_dir = args.out.resolve(), args.results.resolve()
+    out.write_text(render(load_records(results_dir), out, results_dir) + "\n")
     print(f"run_all: wrote {args.out}", file=sys.stderr)
-    return 1 if any("error" in r for r in results.values()) else 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -38,6 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from mavclient import Gcs, sitl_and_gcs
@@ -50,6 +52,18 @@ from sitl.vehicle import SERVICE_S
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_ALL_ARGS = ["--sim-rate-hz", "500"]  # benchmarks/run_all.py: the lower SIM_RATE_HZ too
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("free-running: sustained speedup", "max_sustained_speedup"),
+    ("free-running at SIM_RATE_HZ 500: sustained speedup", "at_sim_rate.max_sustained_speedup"),
+    ("sim s per CPU s", "sim_s_per_cpu_s"),
+    ("bare batched plant + controller: sim s per CPU s", "bare_loop_sim_s_per_cpu_s"),
+    ("MAVLink and telemetry: share of a vehicle's CPU", "mavlink_overhead"),
+    ("real time, 10 Hz streams: share of a core, idle", "realtime_cpu_share_10hz.idle"),
+    ("real time, 10 Hz streams: share of a core, hovering", "realtime_cpu_share_10hz.hover"),
+    ("hovering, against ArduCopter SITL's share", "share_vs_arducopter.hover"),
+    ("vehicles per core at real time", "vehicles_per_core_at_speedup_1"),
+]
 SPEEDUP_RUNS = 3
 SPEEDUP_SIM_S = 120.0
 SHARE_WALL_S = 15.0
@@ -141,7 +155,7 @@ def measure(variants: dict[str, tuple[Path, int | None]], runs: int) -> dict[str
     got: dict[str, dict] = {name: {"runs": []} for name in variants}
     sysids = iter(range(1, 255))  # a fresh parameter file for every vehicle
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(runs):
+        for _ in tqdm(range(runs), desc="runs", unit="run"):
             for name, (tree, rate) in variants.items():
                 got[name]["runs"].append(max_speedup(Path(tmp), next(sysids), tree, rate))
         for key, only_ten_hz in (("10hz", True), ("default", False)):

@@ -42,6 +42,19 @@ from protocol.mavlink import frames_of, new_codec  # noqa: E402
 from protocol.mavlink import mavlink as mav  # noqa: E402
 from protocol.scenario import load_scenario  # noqa: E402
 
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("drones", "drones"),
+    ("minutes", "minutes"),
+    ("missions started", "missions.started"),
+    ("missions converged and landed", "missions.completed"),
+    ("error of the estimate, median, m", "missions.error_m.median"),
+    ("error of the estimate, max, m", "missions.error_m.max"),
+    ("GCS tick lateness p99, worst mission, ms", "missions.tick_p99_ms_max"),
+    ("GCS longest tick delay, ms", "missions.tick_max_ms"),
+    ("longest heartbeat gap, wall s", "heartbeat_gap_wall_s.max"),
+    ("a vehicle's memory growth, max, MB", "sitl_rss_mb.growth_max"),
+]
 MONITOR_SYSID = 250  # not SYSID_MYGCS: the monitor's heartbeats never feed a GCS failsafe
 MISSION_WALL_LIMIT_S = 900.0
 

@@ -36,6 +36,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs.launcher import free_tcp_port
@@ -43,6 +45,17 @@ from gcs.launcher import free_tcp_port
 ROOT = Path(__file__).resolve().parents[1]
 CONNECTED = re.compile(r"^-- vehicles: ")
 GCS_READY = re.compile(r"^-- mission: connect")
+# benchmarks/run_all.py: RESULTS.md's figures, (label, path into the JSON)
+HEADLINE = [
+    ("drones", "drones"),
+    ("to every vehicle heard, outputs off, s (median)", "median_connected_wall_s.off"),
+    ("to every vehicle heard, outputs on, s (median)", "median_connected_wall_s.on"),
+    ("to the ground station's first line, outputs off, s", "median_gcs_ready_wall_s.off"),
+    ("to the ground station's first line, outputs on, s", "median_gcs_ready_wall_s.on"),
+    ("CPU to every vehicle heard, outputs off, s", "median_cpu_to_connected_s.off"),
+    ("a vehicle's imports, s", "import_s.sitl"),
+    ("the ground station's imports, s", "import_s.gcs"),
+]
 TIMEOUT_S = 120.0
 
 # what a vehicle process and the ground station import before they can work
@@ -145,7 +158,7 @@ def main() -> None:
     kinds = ("connected", "ready", "cpu")
     runs = {t: {k: {"off": [], "on": []} for k in kinds} for t in trees}
     with tempfile.TemporaryDirectory() as tmp:
-        for k in range(args.repeats):  # off, on, on, off, ...: drift hits both alike
+        for k in tqdm(range(args.repeats), desc="repeats", unit="repeat"):  # off, on, on, off
             for on in (False, True) if k % 2 == 0 else (True, False):
                 for name in trees if k % 2 == 0 else reversed(trees):
                     out = Path(tmp) / f"{k}-{on}-{name}"

@@ -19,6 +19,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from gcs.replay.cli import add_replay_parser
 from protocol.bus import DEFAULT_ENDPOINT
 from protocol.cli_args import (
     EXIT_USAGE,
@@ -410,6 +411,12 @@ def _clock_line(args: argparse.Namespace, ends) -> str:
     return f"-- clock: lockstep, {pace}, over {where}"
 
 
+def _outputs_line(out: Path, vehicle_logs: bool) -> str:
+    """Where a mission's files go, said at its start."""
+    logs = "; the vehicles' logs/vehicle-N.tlog, sitl-N.log" if vehicle_logs else ""
+    return f"-- outputs: {out}/ (summary.json, samples.csv, flight.tlog{logs})"
+
+
 def _run_gcs(args: argparse.Namespace) -> int:
     from gcs.link.event_loop import run
     from gcs.link.transport import TransportError
@@ -438,6 +445,7 @@ def _run_gcs(args: argparse.Namespace) -> int:
     live = _open_live(args, "gcs")
     if live is None:
         return EXIT_USAGE
+    print(_outputs_line(args.out, vehicle_logs=False), file=sys.stderr)
     try:
         lockstep = _lockstep_settings(args, live.bus.session if args.lockstep else None)
         summary = run(fly(scenario, args.vehicle, args.out, args.speedup, args.sensor,
@@ -517,6 +525,7 @@ def _fly_run(args: argparse.Namespace, scenario, vehicles, ends) -> dict | None:
             clock_session.close()
         return None
     print(_clock_line(args, ends), file=sys.stderr)
+    print(_outputs_line(args.out, vehicle_logs=True), file=sys.stderr)
     try:
         vehicles.check_interrupt()  # a Ctrl-C while the live outputs opened
         session = clock_session or (live.bus.session if args.lockstep else None)
@@ -651,7 +660,7 @@ def _add_router_parser(sub: argparse._SubParsersAction) -> None:
         "connect to it",
         description="Route the fleet bus (zenoh router mode, no multicast scouting) until "
         "Ctrl-C; the ground station joins with --zenoh connect:ENDPOINT, vehicles and "
-        'viewers with --zenoh ENDPOINT (README "Two hosts").',
+        'viewers with --zenoh ENDPOINT (docs/design.md "Two hosts").',
     )
     p.add_argument(
         "--listen",
@@ -750,6 +759,7 @@ def add_commands(
     _add_router_parser(sub)
     _add_screenshot_parser(sub)
     _add_separation_parser(sub)
+    add_replay_parser(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -130,7 +130,11 @@ class Mission:
         self.landing = Landing(self.flight, self.takeoff, self.links, self.recovery)
 
     def emit(self, kind: str, payload: dict[str, Any]) -> None:
+        """``payload`` to every listener that takes ``kind`` (a listener with a ``kinds``
+        attribute takes only those; gcs/flight_log.py)."""
         for listener in self.listeners:
+            if not _takes(listener, kind):
+                continue
             try:
                 listener(kind, payload)
             except Exception:  # a listener must never stop the mission
@@ -193,7 +197,7 @@ class Mission:
                                             on_error=self._disk_event, append_at=append_at,
                                             disk=self.disk)  # fmt: skip
         helpers = [asyncio.create_task(self.loop_stalls.run())]
-        if self.listeners:
+        if any(_takes(listener, "vehicle") for listener in self.listeners):
             self.emit("scenario", {"source": self.scenario.source,
                                    "scenario": scenario_to_dict(self.scenario)})  # fmt: skip
             helpers.append(asyncio.create_task(self._stream_states()))
@@ -321,3 +325,9 @@ class Mission:
                                       "rotor_speeds": list(v.state.rotor_speeds),
                                       "target_ned": [float(x) for x in p.target]})  # fmt: skip
             await self.clock.idle(dt)  # an output: its ticks must not split lockstep rounds
+
+
+def _takes(listener: Callable[[str, dict[str, Any]], None], kind: str) -> bool:
+    """Whether ``listener`` wants events of ``kind`` (all, unless it names its ``kinds``)."""
+    kinds = getattr(listener, "kinds", None)
+    return kinds is None or kind in kinds

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.checkpoint import Checkpoint
+from gcs.flight_log import FLIGHT_LOG_NAME, FlightLog, TlogError
 from gcs.link.clock import LockstepClock, MissionClock
 from gcs.link.fleet import Fleet
 from gcs.link.lockstep import LockstepAuthority, LockstepSettings
@@ -57,7 +58,10 @@ async def fly(
     else:
         clock = LockstepClock() if lockstep is not None else MissionClock(speedup)
     origin = (scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
-    fleet = Fleet(clock, origin, signing_key, gas_name=gas_name)
+    flight_log = _open_flight_log(out_dir, append=resume is not None)
+    fleet = Fleet(clock, origin, signing_key, gas_name=gas_name, flight_log=flight_log)
+    if flight_log is not None:
+        listeners = [*(listeners or []), flight_log]
     mission = Mission(scenario, fleet, clock, out_dir, sensor, expected, seed,
                       listeners=listeners, resume=resume)  # fmt: skip
     authority = None
@@ -74,7 +78,19 @@ async def fly(
             if authority is not None:
                 authority.close()
             fleet.close()
+            if flight_log is not None:
+                flight_log.close()
             await asyncio.sleep(0)
+
+
+def _open_flight_log(out_dir: Path, append: bool) -> FlightLog | None:
+    """``OUT/flight.tlog`` (gcs/flight_log.py; ``append`` for a resumed mission), or None
+    with a warning when it cannot be written: a log must not keep a fleet on the ground."""
+    try:
+        return FlightLog(out_dir / FLIGHT_LOG_NAME, append=append)
+    except TlogError as exc:
+        log.warning("%s: flying without the ground station's flight log", exc)
+        return None
 
 
 @contextlib.contextmanager

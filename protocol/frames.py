@@ -13,15 +13,17 @@ __all__ = ["EARTH_RADIUS_M", "geodetic_from_ned", "ned_from_geodetic"]
 
 EARTH_RADIUS_M = 6378137.0
 _RAD_PER_DEG = math.pi / 180.0  # math.radians' own factor
+_DEG_PER_RAD = 180.0 / math.pi  # math.degrees' own factor
 
 
 def geodetic_from_ned(
     origin: tuple[float, float, float], n: float, e: float, d: float
 ) -> tuple[float, float, float]:
-    """(lat deg, lon deg, alt m AMSL) of a NED offset (m) from ``origin`` (lat, lon, alt)."""
+    """(lat deg, lon deg, alt m AMSL) of a NED offset (m) from ``origin`` (lat, lon, alt).
+    ``n``, ``e`` and ``d`` may be numpy arrays of one shape (then so is the position)."""
     lat0, lon0, alt0 = origin
-    lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    lat = lat0 + n / EARTH_RADIUS_M * _DEG_PER_RAD  # = math.degrees(...), bit for bit
+    lon = lon0 + e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))) * _DEG_PER_RAD
     return lat, lon, alt0 - d
 
 

@@ -91,15 +91,16 @@ class TlogWriter:
     ----------
     path : the file (its directory is made; an existing file is replaced, as MAVProxy does
         without ``--append-log``). Raises :class:`TlogError` when neither can be done.
+    append : write on after what the file holds (MAVProxy's ``--append-log``).
 
     A write that fails later (a full disk) ends the log there: :attr:`failure` says why,
     later writes are dropped, and the caller carries on (a log must not stop a flight).
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, append: bool = False) -> None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: BinaryIO = path.open("wb")
+            self._file: BinaryIO = path.open("ab" if append else "wb")
         except OSError as exc:
             raise TlogError(f"{path}: cannot write the log: {exc.strerror or exc}") from None
         self.path = path

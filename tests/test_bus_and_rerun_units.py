@@ -11,6 +11,7 @@ import types
 import numpy as np
 import pytest
 import rerun as rr
+import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from gcs.launcher import free_tcp_port
@@ -18,6 +19,7 @@ from gcs.live.bus_publisher import BusPublisher
 from gcs.live.bus_view import BusFollower
 from gcs.live.plume_slice import colour_ramp, plume_slice
 from gcs.live.recording_reader import read_recording
+from gcs.live.rerun_blueprint import default_blueprint
 from gcs.live.rerun_logger import RerunLogger, quaternion_xyzw
 from gcs.live.rerun_output import RerunModeError, parse_rerun_mode
 from gcs.live.rerun_process import RerunProcess, log_batches, read_frames
@@ -325,6 +327,54 @@ def test_logger_batches_states_into_columns_and_grows_trails(tmp_path):
     assert [len(r["LineStrips3D:strips"][0]) for r in trail] == [1, 2, 3]
     assert "/metrics/swarm/min_separation" not in out.rows  # None is not plotted
     assert [r["pso_iteration"] for r in out.rows["/metrics/swarm/spread"]] == [1, 2, 3]
+
+
+def test_map_draws_the_fleet_at_its_geodetic_positions_once_the_origin_is_known(tmp_path):
+    """map/vehicles/<n> GeoPoints at the spherical-earth position of each NED state (worked
+    out here independently: 1 m north is 1/111319.49 degrees of latitude at R = 6378137 m),
+    nothing before the origin is told, a trail point per metre moved, the search box."""
+    rrd = tmp_path / "map.rrd"
+    rec = rr.RecordingStream("plumefleet-test", recording_id="map")
+    rec.set_sinks(rr.FileSink(str(rrd)))
+    logger = RerunLogger(rec, flush_s=1000.0)
+    logger.log_batch([("vehicle", {**STATE, "sysid": 1, "t": 0.5})])
+    logger.flush()  # no origin yet: no map
+    lat0, lon0 = 47.397742, 8.545594
+    logger.log_batch([("origin", {"lat": lat0, "lon": lon0, "alt": 488.0})])
+    for step in range(5):
+        pos = [10.0 + 0.5 * step, -20.0, -15.0]  # 2 m north over five states
+        logger.log_batch([("vehicle", {**STATE, "sysid": 1, "t": 1.0 + step, "position_ned": pos})])
+    logger.flush()
+    scenario = load_scenario("paper")
+    logger.log_batch([("scenario", {"scenario": scenario_to_dict(scenario), "source": "paper"})])
+    with pytest.raises(ValueError, match="not a WGS-84"):
+        logger.map.set_origin(math.nan, 0.0, 0.0)
+    rec.flush()
+    rec.set_sinks()
+    out = read_recording(rrd)
+    rows = out.rows["/map/vehicles/1"]
+    assert len(rows) == 5  # the state before the origin was not drawn
+    deg_per_m = 180.0 / (math.pi * 6378137.0)
+    lat, lon = rows[-1]["GeoPoints:positions"][0]
+    assert lat == pytest.approx(lat0 + 12.0 * deg_per_m, abs=1e-12)
+    assert lon == pytest.approx(lon0 - 20.0 * deg_per_m / math.cos(math.radians(lat0)), abs=1e-12)
+    trail = out.rows["/map/vehicles/1/trail"][-1]["GeoLineStrings:line_strings"][0]
+    assert len(trail) == 3  # at 10 m, 11 m and 12 m north: a point per metre moved
+    assert logger.map.origin == (lat0, lon0, 488.0)  # the first origin stays
+    assert "/map/search_volume" in out.static and "/map/plume_source" in out.static
+
+
+def test_the_default_blueprint_puts_the_map_beside_the_3d_world():
+    def views(item):
+        if isinstance(item, rrb.View):
+            return [item]
+        return [v for child in item.contents for v in views(child)]
+
+    found = views(default_blueprint(load_scenario("paper")).root_container)
+    maps = [v for v in found if isinstance(v, rrb.MapView)]
+    worlds = [v for v in found if isinstance(v, rrb.Spatial3DView)]
+    assert len(maps) == 1 and len(worlds) == 1
+    assert str(maps[0].origin) == "/map"
 
 
 def test_the_example_zenoh_config_is_the_loopback_default():

@@ -85,6 +85,24 @@ def test_recording_has_the_design_entities(live_run):
     assert "mission: search" in texts and any(t.startswith("summary:") for t in texts)
 
 
+def test_the_map_shows_each_vehicle_where_its_pose_is(live_run):
+    """map/vehicles/<n>: one GeoPoint per pose, at the pose's NED offset from the scenario's
+    origin on a sphere of radius 6378137 m (worked out here, not by protocol/frames.py)."""
+    rec = read_recording(live_run["tmp"] / "out" / "recording.rrd")
+    lat0, lon0 = -35.363261, 149.165230  # the paper scenario's origin
+    metres_per_deg = math.pi * 6378137.0 / 180.0
+    for sysid in live_run["summary"]["vehicles"]:
+        poses, geo = rec.rows[f"/world/vehicles/{sysid}"], rec.rows[f"/map/vehicles/{sysid}"]
+        assert len(geo) == len(poses) > 10
+        n, e, _ = poses[-1]["Transform3D:translation"][0]
+        lat, lon = geo[-1]["GeoPoints:positions"][0]
+        assert (lat - lat0) * metres_per_deg == pytest.approx(n, abs=1e-6)
+        assert (lon - lon0) * metres_per_deg * math.cos(math.radians(lat0)) == pytest.approx(
+            e, abs=1e-6)  # fmt: skip
+        assert len(rec.rows[f"/map/vehicles/{sysid}/trail"]) > 5
+    assert {"/map/search_volume", "/map/plume_source", "/map/true_maximum"} <= set(rec.static)
+
+
 def test_concentration_series_equal_samples_csv(live_run):
     rec = read_recording(live_run["tmp"] / "out" / "recording.rrd")
     rows = defaultdict(list)

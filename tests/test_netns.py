@@ -1,7 +1,7 @@
 """A fleet split across two network namespaces on this machine (issue 10 item 8): the sitl
 processes in one, the ground station in the other, MAVLink over UDP through a veth pair
 between them, as between two hosts on one LAN; and the same with the bus and the lockstep
-clock through a zenoh router (``plumefleet router``), as README "Two hosts" runs it.
+clock through a zenoh router (``plumefleet router``), as docs/design.md "Two hosts" runs it.
 
 The test makes everything itself and everything goes with it: ``unshare -rn`` (a user and a
 network namespace, no root needed where user namespaces are allowed) holds the ground

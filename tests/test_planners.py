@@ -214,7 +214,8 @@ def test_every_planner_finds_the_paper_maximum_through_the_guard(name):
     run = bench.fly(PAPER, name, seed=0)
     assert run["converged"]
     # plain (3.7): the particle on the global best feels no pull, so the last half metre
-    # is searched by nobody once the guard keeps the others away (README); the others 0.1 m
+    # is searched by nobody once the guard keeps the others away (docs/getting-started.md);
+    # the others 0.1 m
     assert run["estimate_error_m"] < (1.0 if name == "pso" else 0.1)
     assert run["min_separation_m"] > 1.0  # the guard's 2 m, less what the vehicles overshoot
     assert run["fit_error_m"] < 0.05
@@ -222,8 +223,8 @@ def test_every_planner_finds_the_paper_maximum_through_the_guard(name):
 
 @pytest.mark.parametrize("name", ["gradient", "infotaxis"])
 def test_the_new_planners_see_through_noise(name):
-    """1 % sensor noise: the best reading is metres off (README: 5.1 m for PSO), the
-    planners' estimates are not."""
+    """1 % sensor noise: the best reading is metres off (docs/getting-started.md: 5.1 m for
+    PSO), the planners' estimates are not."""
     noisy = bench.cases()[1][2]
     assert noisy.sensor.noise_rel == 0.01
     run = bench.fly(noisy, name, seed=1)

@@ -1,6 +1,6 @@
 """The soak benchmark's short version (issue 11 item 11): one fleet flying back-to-back missions
 with a new source each time for two minutes of wall time (benchmarks/soak.py; the 30-minute,
-24-drone figures are in README "Faults and security")."""
+24-drone figures are in docs/faults-and-security.md, "Soak")."""
 
 import json
 import subprocess

@@ -410,9 +410,10 @@ def test_a_vehicle_stopped_three_seconds_mid_search(tmp_path, record_property, m
 @pytest.mark.timeout(900)
 @pytest.mark.xdist_group(BUSY_CPU_GROUP)
 def test_the_readme_command_beside_four_cpu_burners_and_a_disk_fsyncing(tmp_path, record_property):
-    """The README's ``plumefleet run --speedup 10`` (lockstep; no bus: tests never take the
-    default port) while four processes spin a CPU each and one writes and fsyncs a file in
-    a loop: a busy machine only slows the run; no failsafe, nothing lost, converged."""
+    """The README's set-up command, ``plumefleet run --speedup 10`` (lockstep; no bus: tests
+    never take the default port) while four processes spin a CPU each and one writes and
+    fsyncs a file in a loop: a busy machine only slows the run; no failsafe, nothing lost,
+    converged."""
     with cpu_burners(4), fsync_writer(tmp_path / "busy-disk.bin"):
         flown = fly(tmp_path / "out", "--speedup", "10", "--zenoh", "off")
     flown.figures(record_property)

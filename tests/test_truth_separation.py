@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -193,7 +194,22 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, make):
         closest_approach(tmp_path)
 
 
-def test_a_run_leaves_truth_logs_mavutil_reads_and_its_figure_matches_the_summary(tmp_path):
+def message_types(path: Path, gcs: bool) -> Counter:
+    """How many messages of each type mavutil reads from the tlog ``path``: those of the
+    ground station (system 255) or, ``gcs`` False, the vehicle's on the link (no truth)."""
+    log = mavutil.mavlink_connection(str(path))
+    counts: Counter = Counter()
+    while (msg := log.recv_match()) is not None:
+        if (msg.get_srcSystem() == 255) == gcs and msg.get_srcComponent() != TRUTH_COMPONENT_ID:
+            counts[msg.get_type()] += 1
+    log.close()
+    return counts
+
+
+def test_a_run_leaves_logs_mavutil_reads_that_agree_frame_for_frame(tmp_path):
+    """summary.json's separation matches the truth logs'; the ground station's flight.tlog
+    holds, type by type, every frame the vehicles' logs say they received from it and sent
+    to it (loopback loses nothing), beside the frames only it logs (the search's figures)."""
     out = tmp_path / "out"
     run = run_plumefleet("run", "--drones", "3", "--speedup", "max", "--out", str(out),
                          "--rerun", "off", "--zenoh", "off", timeout=600)  # fmt: skip
@@ -213,3 +229,16 @@ def test_a_run_leaves_truth_logs_mavutil_reads_and_its_figure_matches_the_summar
     print(f"truth {truth['min_separation_m']} m at sim {truth['t_s']} s ({truth['phase']}), "
           f"GCS {result['min_separation_m']} m")  # fmt: skip
     assert truth["min_separation_m"] == pytest.approx(result["min_separation_m"], abs=0.1)
+    flight = out / "flight.tlog"
+    vehicles = [out / "logs" / f"vehicle-{n}.tlog" for n in (1, 2, 3)]
+    sent, heard = message_types(flight, gcs=True), message_types(flight, gcs=False)
+    received = sum((message_types(v, gcs=True) for v in vehicles), Counter())
+    said = sum((message_types(v, gcs=False) for v in vehicles), Counter())
+    log_only = {"NAMED_VALUE_FLOAT", "DEBUG_VECT", "STATUSTEXT"}  # gcs/flight_log.py
+    assert set(received) == set(sent) - log_only
+    for kind, n in received.items():  # the first wake-up heartbeats find no vehicle yet
+        assert n == sent[kind] if kind != "HEARTBEAT" else 0.97 * sent[kind] <= n <= sent[kind]
+    assert sent["DEBUG_VECT"] == result["iterations"]  # the global best at each iteration
+    assert set(heard) == set(said) and {"LOCAL_POSITION_NED", "ATTITUDE"} <= set(heard)
+    for kind, n in said.items():  # the last telemetry may come after the mission's end
+        assert 0.98 * n - 3 <= heard[kind] <= n, kind

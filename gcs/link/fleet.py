@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from gcs.link.transport import Address, Transport, open_transport
 from gcs.link.vehicle_link import DEFAULT_GAS_NAME, VehicleLink
 from protocol.mavlink import frame, gcs_heartbeat, new_codec
 from protocol.mavlink import mavlink as mav
+
+if TYPE_CHECKING:
+    from gcs.flight_log import FlightLog
 
 __all__ = ["Fleet"]
 
@@ -31,7 +34,7 @@ log = logging.getLogger("plumefleet.gcs")
 
 class Fleet:
     """All vehicles the GCS talks to; ``gas_name`` is the NAMED_VALUE_FLOAT name each
-    vehicle's gas readings carry."""
+    vehicle's gas readings carry; ``flight_log`` takes every frame of every transport."""
 
     def __init__(
         self,
@@ -40,8 +43,10 @@ class Fleet:
         signing_key: bytes | None = None,
         on_vehicle: Callable[[VehicleLink], None] | None = None,
         gas_name: str = DEFAULT_GAS_NAME,
+        flight_log: FlightLog | None = None,
     ) -> None:
         self.clock = clock
+        self.flight_log = flight_log
         self.gas_name = gas_name
         self.mission_origin = mission_origin
         self.signing_key = signing_key
@@ -65,7 +70,9 @@ class Fleet:
         on: none is left for the garbage collector after its event loop has closed."""
         try:
             for url in urls:
-                self.transports.append(await open_transport(url, self._route, self.signing_key))
+                transport = await open_transport(url, self._route, self.signing_key)
+                transport.flight_log = self.flight_log
+                self.transports.append(transport)
         except BaseException:
             self.close()
             raise
@@ -132,6 +139,8 @@ class Fleet:
             self.wake()
             for vehicle in self.vehicles.values():
                 vehicle.send_heartbeat()
+            if self.flight_log is not None:
+                self.flight_log.tick()
             await self.clock.pause(1.0 / (GCS_HEARTBEAT_HZ * self.clock.speedup))
 
     async def wait_for(self, count: int, timeout_wall_s: float) -> None:

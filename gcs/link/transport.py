@@ -21,11 +21,14 @@ import os
 import socket
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.link.decode_stats import DecodeStats
 from gcs.link.frame_decoder import FrameDecoder
 from protocol.mavlink import LOOPBACK, new_codec, parse_endpoint
+
+if TYPE_CHECKING:
+    from gcs.flight_log import FlightLog
 
 __all__ = ["Transport", "TransportError", "open_transport"]
 
@@ -62,6 +65,7 @@ class Transport:
         self.baud: int | None = None
         self.heard = False  # a message has been decoded from this link
         self.sent_to: Counter[Address | None] = Counter()  # messages sent, by address
+        self.flight_log: FlightLog | None = None  # every frame in and out (gcs/flight_log.py)
 
     def feed(self, data: bytes, addr: Address) -> None:
         decoder = self.decoders.get(addr)
@@ -74,15 +78,20 @@ class Transport:
             self.stats.decoder_failed()
             decoder.reset()
             return
-        for msg in messages:
-            if self.stats.accept(msg, addr):
-                self.heard = True
-                self.on_message(msg, addr, self)
+        accepted = [msg for msg in messages if self.stats.accept(msg, addr)]
+        if accepted:
+            self.heard = True
+            if self.flight_log is not None:
+                self.flight_log.received(accepted)
+        for msg in accepted:
+            self.on_message(msg, addr, self)
 
     def send(self, data: bytes, addr: Address | None = None) -> None:
         """Send to ``addr`` (the vehicle's address) or the URL's own peer."""
         target = addr or self.default_peer
         self.sent_to[target] += 1
+        if self.flight_log is not None:
+            self.flight_log.sent(data)
         if self._udp is not None and target is not None:
             self._udp.sendto(data, target)
         elif self._writer is not None:

@@ -7,7 +7,9 @@ import rerun.blueprint as rrb
 
 from protocol.scenario import Scenario
 
-__all__ = ["default_blueprint", "world_eye"]
+__all__ = ["MAP_ZOOM", "default_blueprint", "world_eye"]
+
+MAP_ZOOM = 17.0  # web-map zoom level: about 300 m across, a mission's area and its approach
 
 
 def _series(name: str, origin: str) -> rrb.TimeSeriesView:
@@ -27,9 +29,10 @@ def world_eye(scenario: Scenario) -> rrb.EyeControls3D:
 
 
 def default_blueprint(scenario: Scenario | None = None) -> rrb.Blueprint:
-    """3D world on the left (its camera on the search volume when the scenario is known); on
-    the right the concentration (with attitude and rotor tabs), altitude, the three swarm
-    plots side by side, and the event log."""
+    """3D world on the left (its camera on the search volume when the scenario is known), the
+    fleet on a map below it (``map/``, gcs/live/rerun_map.py); on the right the concentration
+    (with attitude and rotor tabs), altitude, the three swarm plots side by side, and the
+    event log."""
     right = rrb.Vertical(
         rrb.Tabs(
             _series("concentration", "/metrics/concentration"),
@@ -49,8 +52,11 @@ def default_blueprint(scenario: Scenario | None = None) -> rrb.Blueprint:
     )
     world = rrb.Spatial3DView(name="world (NED, altitude up)", origin="/world",
                               eye_controls=world_eye(scenario) if scenario else None)  # fmt: skip
+    fleet_map = rrb.MapView(name="map", origin="/map", zoom=MAP_ZOOM)
     return rrb.Blueprint(
-        rrb.Horizontal(world, right, column_shares=[3, 2]),
+        rrb.Horizontal(
+            rrb.Vertical(world, fleet_map, row_shares=[3, 2]), right, column_shares=[3, 2]
+        ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline="sim_time", state="collapsed"),

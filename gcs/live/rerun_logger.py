@@ -19,6 +19,9 @@ right-handed, so altitude points up in the 3D view):
 - ``world/filaments`` (an unsteady plume only): its filaments as points (radius half the
   kernel's sigma, colour its peak density), recomputed from the scenario at the drones'
   sim time, FILAMENT_RATE_HZ times per sim second.
+- ``map/...``: the same fleet on a map (geodetic; gcs/live/rerun_map.py), drawn once the
+  mission frame's origin is known (a ``scenario`` event's ``[origin]`` or an ``origin``
+  event: ``{"lat", "lon", "alt"}``, degrees and metres AMSL, which a replayed log sends).
 - ``metrics/<name>/<sysid>`` for concentration (the readings of samples.csv), altitude (m),
   roll, pitch, yaw (degrees), rotor_speeds (rad/s, one line per rotor);
   ``metrics/swarm/{spread,gbest,min_separation}``; ``events`` (TextLog).
@@ -40,6 +43,7 @@ import rerun as rr
 
 from gcs.live.plume_slice import colour_ramp, plume_slice
 from gcs.live.rerun_blueprint import default_blueprint
+from gcs.live.rerun_map import MapLayer
 from protocol.plume import FilamentPlume, plume_from_section
 from protocol.scenario import ScenarioError, parse_scenario
 
@@ -87,8 +91,8 @@ class RerunLogger:
     """Writes mission events to one Rerun recording stream.
 
     Feed it with :meth:`log_batch` (a list of ``(kind, payload)``: kinds ``scenario``,
-    ``vehicle``, ``samples``, ``iteration``, ``event``, ``summary``; payloads as in
-    protocol/bus.py).
+    ``vehicle``, ``samples``, ``iteration``, ``event``, ``summary``, payloads as in
+    protocol/bus.py; and ``origin``, the mission frame's geodetic origin, from a replay).
     """
 
     def __init__(self, rec: rr.RecordingStream, flush_s: float = 0.5) -> None:
@@ -105,6 +109,7 @@ class RerunLogger:
         self._pending_samples: dict[int, list[tuple[float, int, float]]] = defaultdict(list)
         self._pending_since: float | None = None
         self.rejected = 0
+        self.map = MapLayer(rec, _colour)
         rec.log("world", rr.ViewCoordinates.FRD, static=True)
 
     # -- batches -----------------------------------------------------------------------------
@@ -227,6 +232,7 @@ class RerunLogger:
             indexes=indexes,
             columns=rr.Transform3D.columns(translation=pos, quaternion=quaternion_xyzw(*rpy.T)),
         )
+        self.map.send_states(sysid, indexes, t, pos)
         send(
             f"metrics/altitude/{sysid}",
             indexes=indexes,
@@ -308,6 +314,9 @@ class RerunLogger:
         )
         self.rec.log("events", rr.TextLog(text, level=level))
 
+    def _on_origin(self, origin: dict[str, Any]) -> None:
+        self.map.set_origin(origin["lat"], origin["lon"], origin["alt"])
+
     def _on_scenario(self, payload: dict[str, Any]) -> None:
         if self.scenario_logged:
             return
@@ -317,6 +326,7 @@ class RerunLogger:
             return  # a foreign scenario on the bus: no plume drawn, the rest still is
         self.scenario_logged = True
         self.rec.send_blueprint(default_blueprint(scenario))  # the camera on its volume
+        self.map.set_origin(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
         plume = plume_from_section(scenario.plume)
         self.filaments = plume if isinstance(plume, FilamentPlume) else None
         field = plume_slice(scenario)
@@ -340,6 +350,8 @@ class RerunLogger:
             ),
             static=True,
         )
+        self.map.log_search_volume(lo, hi)
+        self.map.log_marker("plume_source", scenario.plume.source_ned, (0, 200, 255), True)
 
     def _on_summary(self, summary: dict[str, Any]) -> None:
         self._at(summary.get("sim_time_s") or 0.0)
@@ -350,8 +362,10 @@ class RerunLogger:
                 rr.Points3D([truth], radii=0.8, colors=[255, 255, 255], labels=["true maximum"]),
                 static=True,
             )
+            self.map.log_marker("true_maximum", truth, (255, 255, 255), static=True)
         est = summary.get("source_estimate")
         if est:
+            self.map.log_marker("source_estimate", est["position_ned"], (255, 80, 0))
             self.rec.log(
                 "world/source_estimate",
                 rr.Points3D(

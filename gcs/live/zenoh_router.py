@@ -1,5 +1,5 @@
 """A zenoh router for the fleet bus (``plumefleet router``): the meeting point of a ground
-station and vehicles on different hosts (README "Two hosts").
+station and vehicles on different hosts (docs/design.md "Two hosts").
 
 zenoh's own router, zenohd, is not on PyPI; eclipse-zenoh opens a session in router mode
 that does its job here: it listens on the endpoints given and forwards between its clients,

@@ -1,0 +1,1 @@
+"""Flight logs (tlog, ULog) turned into the live run's Rerun view: ``plumefleet replay``."""
