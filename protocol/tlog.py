@@ -41,7 +41,16 @@ _SIGNED = 0x01  # MAVLink 2 incompat_flags bit: a 13-byte signature follows the 
 
 
 class TlogError(ValueError):
-    """A file that is not a tlog, or one that cannot be opened (one line)."""
+    """A file that is not a tlog, or one that cannot be opened (one line). Raised by
+    :func:`read_records` at damage, it carries the records before it (``starts``,
+    ``lengths``) and the damage's byte ``offset``."""
+
+    def __init__(self, message: str, starts: list[int] | None = None,
+                 lengths: list[int] | None = None, offset: int | None = None) -> None:  # fmt: skip
+        super().__init__(message)
+        self.starts = starts or []
+        self.lengths = lengths or []
+        self.offset = offset
 
 
 def frame_length(data: bytes | memoryview, start: int) -> int:
@@ -61,7 +70,7 @@ def read_records(data: bytes) -> tuple[list[int], list[int]]:
 
     A record cut short at the end (a writer killed mid-write) is left out. Raises
     :class:`TlogError` where a record holds no MAVLink frame (not a tlog, or a damaged one),
-    naming the byte offset."""
+    naming the byte offset and carrying the records before it."""
     starts: list[int] = []
     lengths: list[int] = []
     size = len(data)
@@ -71,7 +80,8 @@ def read_records(data: bytes) -> tuple[list[int], list[int]]:
         start = at + STAMP.size
         n = frame_length(data, start)
         if n == 0:
-            raise TlogError(f"no MAVLink frame at byte {start} (not a tlog, or a damaged one)")
+            raise TlogError(f"no MAVLink frame at byte {start} (not a tlog, or a damaged one)",
+                            starts, lengths, start)  # fmt: skip
         if start + n > size:
             break
         starts.append(start)

@@ -26,6 +26,7 @@ from mavclient import TWO_DRONES, run_plumefleet
 from gcs.live.recording_reader import Recording, read_recording
 from gcs.replay import progress as progress_module
 from gcs.replay.progress import Progress
+from protocol.tlog import STAMP, read_records
 
 DATA = Path(__file__).parent / "data"
 PUBLIC_TLOG = DATA / "dronekit_flight.tlog"
@@ -164,6 +165,20 @@ def test_c_a_public_px4_ulog(tmp_path):
     assert np.allclose(latlon, (47.3977, 8.5456), atol=1e-3)  # PX4 SITL's Zurich home
     assert_all_on_log_time(to)
     assert 30.0 < log_times(to, "/world/vehicles/1").max() < 32.0
+
+
+def test_a_tlog_damaged_midway_is_replayed_up_to_the_damage_and_says_where(tmp_path):
+    data = PUBLIC_TLOG.read_bytes()
+    starts, _ = read_records(data)
+    cut = starts[len(starts) // 2] - STAMP.size  # a record's stamp, half way through
+    damaged = tmp_path / "damaged.tlog"
+    damaged.write_bytes(data[:cut] + STAMP.pack(0) + b"\x00" * 64 + data[cut:])
+    result = run_plumefleet("replay", str(damaged), "--to", str(tmp_path / "d.rrd"), timeout=120)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"damaged at byte {cut + STAMP.size}" in result.stderr
+    whole = len(positions(replay(PUBLIC_TLOG, tmp_path / "whole.rrd"), 1))
+    half = len(positions(read_recording(tmp_path / "d.rrd"), 1))
+    assert 0.2 * whole < half < 0.8 * whole, (half, whole)
 
 
 def _random_bytes(path: Path) -> None:

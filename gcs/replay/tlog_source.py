@@ -142,15 +142,19 @@ class TlogSource:
             self.data = path.read_bytes()
         except OSError as exc:
             raise ReplayError(f"{path}: {exc.strerror or exc}") from None
+        damage = ""
         try:
             self.starts, self.lengths = read_records(self.data)
         except TlogError as exc:
-            raise ReplayError(f"{path}: neither a ULog nor a tlog: {exc}") from None
+            if not exc.starts:
+                raise ReplayError(f"{path}: neither a ULog nor a tlog: {exc}") from None
+            self.starts, self.lengths = exc.starts, exc.lengths  # replayed up to the damage
+            damage = f"; damaged at byte {exc.offset}, nothing after it is read"
         if not self.starts:
             raise ReplayError(f"{path}: not one whole tlog record (cut short, or not a tlog)")
         self.gas_name = gas_name
         self.total = len(self.data)
-        self.what = f"{path.name} (tlog, {len(self.starts)} messages)"
+        self.what = f"{path.name} (tlog, {len(self.starts)} messages{damage})"
         self.skipped: Counter[str] = Counter()
         self.codec = new_codec(GCS_SYSID, 0)
         self.start_wall_s = STAMP.unpack_from(self.data, self.starts[0] - STAMP.size)[0] / 1e6
