@@ -16,8 +16,6 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from gcs.flight.members import mode_name
-
 if TYPE_CHECKING:
     from gcs.flight.members import Particle
     from gcs.flight.targets import TargetSender
@@ -123,7 +121,8 @@ def mission_summary(mission: Summarised, estimate: SourceEstimate | None) -> dic
             "lost_at_s": p.lost_at_s,
             "rejoined_at_s": p.rejoined_at_s,
             "in_swarm": p.active,
-            "final_mode": mode_name(p.vehicle.state.mode),
+            "final_mode": p.vehicle.mode_name(),
+            "autopilot": p.vehicle.dialect.name,
             "final_phase": p.phase,
             "armed": p.vehicle.state.armed,
             "start_ned": list(p.start_ned),

@@ -75,12 +75,21 @@ def configure(p: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="with --lockstep: the bus's key prefix is plumefleet/NAME/ (default: default)",
     )
-    p.add_argument(
+    stock = p.add_mutually_exclusive_group()
+    stock.add_argument(
         "--stock-arducopter",
         action="store_true",
         help="behave like stock ArduCopter SITL: no PLUME gas sensor (NAMED_VALUE_FLOAT is "
         "'No ap_message for mavlink id (251)'), 'Arm: Need Position Estimate' for the first "
         "25 sim s, no streams until asked, EKF origin at the spawn point",
+    )
+    stock.add_argument(
+        "--stock-px4",
+        action="store_true",
+        help="behave like stock PX4 SITL: autopilot PX4 in the heartbeat, PX4's modes "
+        "(AUTO.LOITER at boot, OFFBOARD only under a setpoint stream, AUTO.TAKEOFF to an "
+        "altitude above mean sea level), PX4's parameters (bytewise) and failsafes, no PLUME "
+        "gas sensor, EKF origin at the spawn point",
     )
     p.set_defaults(func=run)
 
@@ -98,7 +107,7 @@ def add_sitl_parser(sub: argparse._SubParsersAction) -> None:
         "sitl",
         help="one simulated vehicle speaking MAVLink 2 over UDP, TCP or serial",
         description="One simulated quadrotor that flies like an ArduCopter in "
-        "GUIDED mode over MAVLink 2.",
+        "GUIDED mode (or, with --stock-px4, like PX4 in OFFBOARD) over MAVLink 2.",
     )
     configure(p)
 
@@ -120,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     except (LinkError, ValueError) as exc:
         return fail("sitl", exc)
     from protocol.scenario import ScenarioError, load_scenario
-    from sitl.profile import DEFAULT, STOCK_ARDUCOPTER
+    from sitl.profile import DEFAULT, STOCK_ARDUCOPTER, STOCK_PX4
     from sitl.vehicle import Vehicle
 
     try:
@@ -143,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
             link.close()
             return fail("sitl", exc)
     params = args.params or Path(f"plumefleet-sitl-{args.sysid}.json")
-    profile = STOCK_ARDUCOPTER if args.stock_arducopter else DEFAULT
+    profile = DEFAULT
+    if args.stock_arducopter or args.stock_px4:
+        profile = STOCK_ARDUCOPTER if args.stock_arducopter else STOCK_PX4
     vehicle = Vehicle(args.sysid, link, scenario, spawn, params, args.speedup, args.seed, key,
                       profile, truth_log)  # fmt: skip
     clock = None

@@ -1,21 +1,24 @@
 """MAVLink messages to autopilot calls: the vehicle's side of the conversation.
 
-Each handler answers as ArduCopter does: COMMAND_ACK with a truthful result for commands, a
-STATUSTEXT with the reason for every refusal, PARAM_VALUE for parameter traffic.
+Each handler answers as ArduCopter does: COMMAND_ACK with a truthful result for commands (one
+handler per command, :data:`COMMANDS`), a STATUSTEXT with the reason for every refusal; the
+parameter protocol is sitl/param_protocol.py's. sitl/px4_commands.py answers as PX4 does,
+re-using what the two share.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol
 
 from protocol.frames import ned_from_geodetic
 from protocol.mavlink import mavlink as mav
-from sitl.autopilot import NotReady, ParamError, Refusal
+from sitl.autopilot import NotReady, Refusal
 from sitl.control import Setpoint
 from sitl.guided_commands import condition_yaw, reposition
 from sitl.mission_protocol import MISSION_HANDLERS, MISSION_TARGETED
-from sitl.vehicle_services import VehicleServices
+from sitl.param_protocol import PARAM_HANDLERS, ParamVehicle
 
 if TYPE_CHECKING:
     from sitl.command_repeats import CommandRepeats
@@ -24,14 +27,23 @@ if TYPE_CHECKING:
     from sitl.profile import Profile
     from sitl.telemetry import Telemetry
 
-__all__ = ["CommandedVehicle", "handle_message"]
+__all__ = [
+    "COMMANDS",
+    "HANDLERS",
+    "CommandHandler",
+    "CommandedVehicle",
+    "arducopter_refusal",
+    "command_ack",
+    "command_handler",
+    "handle_message",
+]
 
 ARM_FORCE_MAGIC = 21196
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0b111, 0b111000, 0b111000000
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 
 
-class CommandedVehicle(VehicleServices, Protocol):
+class CommandedVehicle(ParamVehicle, Protocol):
     """The vehicle as :func:`handle_message` sees it: :class:`VehicleServices` and the parts
     the handlers here reach into (:class:`sitl.vehicle.Vehicle` is one).
 
@@ -51,87 +63,156 @@ class CommandedVehicle(VehicleServices, Protocol):
     target_stamps: TargetStamps
     target_rate: TargetRate
 
-    def on_params_changed(self) -> None:
-        """Apply the parameter values after a PARAM_SET."""
-        ...
+
+CommandHandler = Callable[["CommandedVehicle", Any, list[float], list], int]
+"""One command: (vehicle, the COMMAND_LONG or COMMAND_INT, its seven parameters, the replies to
+send after the COMMAND_ACK) -> the MAV_RESULT; a :class:`Refusal` raised is answered as the
+autopilot imitated answers it (``refused``), a ValueError DENIED."""
 
 
-def _command(v: CommandedVehicle, msg) -> None:
-    cmd = msg.command
-    params = [msg.param1, msg.param2, msg.param3, msg.param4]
-    if msg.get_type() == "COMMAND_INT":
-        # x, y stay raw integers here: degrees * 1e7 only for location commands, whose
-        # handlers (sitl.guided_commands) read them with their frame
-        params += [msg.x, msg.y, msg.z]
+def _arm_disarm(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    """param1 1 arms, 0 disarms; param2 the force magic, compared as ArduCopter compares it
+    (``is_equal``: NaN, which MAVSDK sends, is no force)."""
+    force = p[1] == ARM_FORCE_MAGIC
+    if p[0] == 1.0:
+        v.autopilot.arm(force)
+    elif p[0] == 0.0:
+        v.autopilot.disarm(force=force)
     else:
-        params += [msg.param5, msg.param6, msg.param7]
-    ap = v.autopilot
-    if v.repeats.repeat(msg, ap.time_s):  # a retry or copy of one that ran (command_repeats)
-        v.counters["commands_repeated"] += 1
-        _ack(v, msg, mav.MAV_RESULT_ACCEPTED)
-        return
-    result = mav.MAV_RESULT_ACCEPTED
-    replies = []  # sent after the COMMAND_ACK, as the MAVLink command protocol has it
-    try:
-        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = int(params[1]) == ARM_FORCE_MAGIC
-            if params[0] == 1.0:
-                ap.arm(force)
-            elif params[0] == 0.0:
-                ap.disarm(force=force)
-            else:
-                raise Refusal("Arm: param1 must be 0 or 1")
-        elif cmd == mav.MAV_CMD_NAV_TAKEOFF:
-            ap.takeoff(float(params[6]))
-        elif cmd == mav.MAV_CMD_NAV_LAND:
-            ap.land()
-        elif cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            ap.return_to_launch()
-        elif cmd == mav.MAV_CMD_DO_SET_MODE:
-            if not int(params[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                raise Refusal("Mode change refused: only custom modes are supported")
-            ap.set_mode(int(params[1]))
-        elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            reason = v.telemetry.set_interval(int(params[0]), params[1])
-            if reason:
-                raise Refusal(reason)
-        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
-            msg_id = int(params[0])
-            if msg_id != mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION and not v.telemetry.knows(msg_id):
-                raise Refusal(f"Request refused: no message {msg_id}")
-            reply = v.telemetry.build(msg_id)  # None: not available yet (ArduPilot: ACCEPTED)
-            replies += [reply] if reply is not None else []
-        elif cmd == mav.MAV_CMD_DO_REPOSITION:
-            result = reposition(v, msg)
-        elif cmd == mav.MAV_CMD_CONDITION_YAW:
-            result = condition_yaw(v, msg)
-        elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            replies.append(v.telemetry.autopilot_version())
-        elif cmd == mav.MAV_CMD_MISSION_START:
-            v.missions.mission_start(params[0], params[1])
-        elif cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
-            v.missions.set_current_command(params[0], params[1])
+        raise Refusal("Arm: param1 must be 0 or 1")
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _nav_takeoff(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    v.autopilot.takeoff(float(p[6]))
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _nav_land(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    v.autopilot.land()
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _nav_return_to_launch(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    v.autopilot.return_to_launch()
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _do_set_mode(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    """DO_SET_MODE as ArduCopter reads it: param2 is the mode number."""
+    if not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        raise Refusal("Mode change refused: only custom modes are supported")
+    v.autopilot.set_mode(int(p[1]))
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _set_message_interval(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    reason = v.telemetry.set_interval(int(p[0]), p[1])
+    if reason:
+        raise Refusal(reason)
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _request_message(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    msg_id = int(p[0])
+    if msg_id != mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION and not v.telemetry.knows(msg_id):
+        raise Refusal(f"Request refused: no message {msg_id}")
+    reply = v.telemetry.build(msg_id)  # None: not available yet (ArduPilot: ACCEPTED)
+    replies += [reply] if reply is not None else []
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _request_capabilities(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    replies.append(v.telemetry.autopilot_version())
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _mission_start(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    v.missions.mission_start(p[0], p[1])
+    return mav.MAV_RESULT_ACCEPTED
+
+
+def _do_set_mission_current(v: CommandedVehicle, msg, p: list[float], replies: list) -> int:
+    v.missions.set_current_command(p[0], p[1])
+    return mav.MAV_RESULT_ACCEPTED
+
+
+COMMANDS: dict[int, CommandHandler] = {
+    mav.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
+    mav.MAV_CMD_NAV_TAKEOFF: _nav_takeoff,
+    mav.MAV_CMD_NAV_LAND: _nav_land,
+    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: _nav_return_to_launch,
+    mav.MAV_CMD_DO_SET_MODE: _do_set_mode,
+    mav.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
+    mav.MAV_CMD_REQUEST_MESSAGE: _request_message,
+    mav.MAV_CMD_DO_REPOSITION: lambda v, msg, p, replies: reposition(v, msg),
+    mav.MAV_CMD_CONDITION_YAW: lambda v, msg, p, replies: condition_yaw(v, msg),
+    mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _request_capabilities,
+    mav.MAV_CMD_MISSION_START: _mission_start,
+    mav.MAV_CMD_DO_SET_MISSION_CURRENT: _do_set_mission_current,
+}
+"""ArduCopter's commands (anything else is UNSUPPORTED)."""
+
+
+def arducopter_refusal(v: CommandedVehicle, refusal: Refusal) -> int:
+    """ArduCopter answers a refused command FAILED; our default vehicle says a pre-arm wait
+    is worth a retry (TEMPORARILY_REJECTED)."""
+    retry = isinstance(refusal, NotReady) and v.profile.not_ready_retry
+    return mav.MAV_RESULT_TEMPORARILY_REJECTED if retry else mav.MAV_RESULT_FAILED
+
+
+def command_handler(
+    commands: dict[int, CommandHandler], refused: Callable[[CommandedVehicle, Refusal], int]
+) -> Callable[[CommandedVehicle, Any], None]:
+    """The COMMAND_LONG / COMMAND_INT handler of one autopilot: ``commands`` run them,
+    ``refused`` is the MAV_RESULT of a :class:`Refusal` (sent with a STATUSTEXT saying why);
+    a copy of a non-idempotent command that ran is acknowledged, not run again
+    (sitl.command_repeats)."""
+
+    def handle(v: CommandedVehicle, msg) -> None:
+        params = [msg.param1, msg.param2, msg.param3, msg.param4]
+        if msg.get_type() == "COMMAND_INT":
+            # x, y stay raw integers here: degrees * 1e7 only for location commands, whose
+            # handlers (sitl.guided_commands) read them with their frame
+            params += [msg.x, msg.y, msg.z]
         else:
-            result = mav.MAV_RESULT_UNSUPPORTED
-    except Refusal as refusal:
-        # ArduCopter answers FAILED; our default vehicle says a pre-arm wait is worth a retry.
-        retry = isinstance(refusal, NotReady) and v.profile.not_ready_retry
-        result = mav.MAV_RESULT_TEMPORARILY_REJECTED if retry else mav.MAV_RESULT_FAILED
-        v.announce(4, str(refusal))
-    except (ValueError, OverflowError):
-        result = mav.MAV_RESULT_DENIED
-        v.announce(4, f"Command {cmd} refused: bad parameter")
-    v.repeats.ran(msg, result, ap.time_s)
-    _ack(v, msg, result)
-    for reply in replies:
-        v.send(reply)
+            params += [msg.param5, msg.param6, msg.param7]
+        now_s = v.autopilot.time_s
+        if v.repeats.repeat(msg, now_s):  # a retry or copy of one that ran
+            v.counters["commands_repeated"] += 1
+            _ack(v, msg, mav.MAV_RESULT_ACCEPTED)
+            return
+        replies: list = []  # sent after the COMMAND_ACK, as the MAVLink command protocol has it
+        run = commands.get(msg.command)
+        try:
+            result = mav.MAV_RESULT_UNSUPPORTED if run is None else run(v, msg, params, replies)
+        except Refusal as refusal:
+            result = refused(v, refusal)
+            v.announce(refusal.severity, str(refusal))
+        except (ValueError, OverflowError):
+            result = mav.MAV_RESULT_DENIED
+            v.announce(4, f"Command {msg.command} refused: bad parameter")
+        v.repeats.ran(msg, result, now_s)
+        _ack(v, msg, result)
+        for reply in replies:
+            v.send(reply)
+
+    return handle
+
+
+_command = command_handler(COMMANDS, arducopter_refusal)
+
+
+def command_ack(msg, result: int):
+    """The COMMAND_ACK of command ``msg`` with ``result``, to its sender."""
+    return mav.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                           msg.get_srcComponent())  # fmt: skip
 
 
 def _ack(v: CommandedVehicle, msg, result: int) -> None:
     accepted = result == mav.MAV_RESULT_ACCEPTED
     v.counters["commands_accepted" if accepted else "commands_refused"] += 1
-    v.send(mav.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                           msg.get_srcComponent()))  # fmt: skip
+    v.send(command_ack(msg, result))
 
 
 def _set_mode(v: CommandedVehicle, msg) -> None:
@@ -215,59 +296,6 @@ def _local_position(v: CommandedVehicle, msg, pos: list[float]) -> list[float]:
     raise Refusal(f"Target refused: frame {frame} not supported")
 
 
-def _param_value(v: CommandedVehicle, name: str):
-    """PARAM_VALUE as ArduPilot sends it: the parameter's own type, its value cast to float."""
-    names = v.params.names()
-    return mav.MAVLink_param_value_message(
-        name.encode(), v.params[name], v.params.wire_type(name), len(names), names.index(name)
-    )
-
-
-def _param_request_list(v: CommandedVehicle, msg) -> None:
-    for name in v.params.names():
-        v.send(_param_value(v, name))
-
-
-def _param_request_read(v: CommandedVehicle, msg) -> None:
-    names = v.params.names()
-    if msg.param_index >= 0:
-        if msg.param_index >= len(names):
-            v.announce(4, f"Param index {msg.param_index} does not exist")
-            return
-        name = names[msg.param_index]
-    else:
-        name = _param_id(msg)
-        if name not in names:
-            v.announce(4, f"Param {name} does not exist")
-            return
-    v.send(_param_value(v, name))
-
-
-def _param_id(msg) -> str:
-    raw = msg.param_id
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return raw.rstrip("\x00")
-
-
-def _param_set(v: CommandedVehicle, msg) -> None:
-    """Set a parameter; the client's param_type is not checked (ArduPilot stores the value in
-    the parameter's own type), the value is (see ParamStore.check)."""
-    name = _param_id(msg)
-    try:
-        v.params.set(name, msg.param_value)
-    except ParamError as exc:
-        v.counters["params_refused"] += 1
-        v.announce(4, f"Param refused: {exc}")
-        if name in v.params.names():
-            v.send(_param_value(v, name))  # tell the GCS the value that stands
-        return
-    except OSError as exc:
-        v.announce(3, f"Param {name} not saved: {exc.strerror}")
-    v.on_params_changed()
-    v.send(_param_value(v, name))
-
-
 def _heartbeat(v: CommandedVehicle, msg) -> None:
     if msg.get_srcSystem() == int(v.params["SYSID_MYGCS"]):
         v.autopilot.gcs_heartbeat()
@@ -314,9 +342,7 @@ HANDLERS = {
     "SET_MODE": _set_mode,
     "SET_POSITION_TARGET_LOCAL_NED": _position_target,
     "SET_POSITION_TARGET_GLOBAL_INT": _position_target,
-    "PARAM_REQUEST_LIST": _param_request_list,
-    "PARAM_REQUEST_READ": _param_request_read,
-    "PARAM_SET": _param_set,
+    **PARAM_HANDLERS,
     "TIMESYNC": _timesync,
     "REQUEST_DATA_STREAM": _request_data_stream,
     "FILE_TRANSFER_PROTOCOL": _file_transfer,
@@ -337,10 +363,12 @@ _TARGETED = {
 }
 
 
-def handle_message(v: CommandedVehicle, msg) -> None:
-    """Act on one decoded message (anything unknown or not for us is only counted)."""
+def handle_message(v: CommandedVehicle, msg, handlers: dict = HANDLERS) -> None:
+    """Act on one decoded message with ``handlers`` (the message type's handler: ArduCopter's
+    :data:`HANDLERS`, or sitl.px4_commands' PX4_HANDLERS); anything unknown or not for us is
+    only counted."""
     kind = msg.get_type()
-    handler = HANDLERS.get(kind)
+    handler = handlers.get(kind)
     if handler is None:
         v.counters["unhandled"] += 1
         return

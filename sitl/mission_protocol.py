@@ -69,7 +69,7 @@ class MissionProtocol:
 
     def __init__(self, vehicle: VehicleServices, path: Path | None) -> None:
         self.v = vehicle
-        self.auto = vehicle.autopilot.modes[CopterMode.AUTO]
+        self.auto = vehicle.autopilot.mission_mode
         self.auto.origin = lambda: vehicle.origin
         self.mission = self.auto.mission
         self.mission.on_reached = self._send_reached

@@ -93,12 +93,24 @@ class Telemetry:
     time home is set, HOME_POSITION (and the first time GPS_GLOBAL_ORIGIN) goes out unasked.
     """
 
+    rates_hz = DEFAULT_RATES_HZ  # each stream's rate from boot (when the profile streams)
+    capabilities = (
+        mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    )  # AUTOPILOT_VERSION.capabilities
+    flight_sw_version = 0x04060000  # ArduCopter 4.6.0
+
     def __init__(self, vehicle: object) -> None:
         self.vehicle = vehicle
         profile = vehicle.profile
         names = [n for n in DEFAULT_RATES_HZ if profile.gas_sensor or n != "NAMED_VALUE_FLOAT"]
         self.default_hz = {
-            n: DEFAULT_RATES_HZ[n] if profile.streams_at_boot or n == "HEARTBEAT" else 0.0
+            n: self.rates_hz[n] if profile.streams_at_boot or n == "HEARTBEAT" else 0.0
             for n in names
         }
         self.next_due_s = -math.inf  # sim s: no stream is due before this
@@ -143,6 +155,10 @@ class Telemetry:
                 continue
             self.streams[name].interval_s = 1.0 / rate_hz if start and rate_hz > 0 else 0.0
             self.streams[name].next_s = self.vehicle.autopilot.time_s
+
+    def texts_out(self, chunks: list) -> list:
+        """The STATUSTEXTs of one text to send now: all of them, at once."""
+        return chunks
 
     def due(self, now_s: float) -> list[object]:
         """Messages due at sim time ``now_s`` (each stream keeps its own phase), and
@@ -323,17 +339,8 @@ class Telemetry:
         return self.vehicle.missions.mission_current()
 
     def autopilot_version(self):
-        caps = (
-            mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-        )
         return mav.MAVLink_autopilot_version_message(
-            caps, 0x04060000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+            self.capabilities, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             self.vehicle.system_id, [0] * 18,
         )  # fmt: skip
 

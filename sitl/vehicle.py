@@ -37,16 +37,17 @@ from protocol.plume import plume_from_section
 from protocol.scenario import Scenario
 from protocol.statustext import statustext_chunks
 from protocol.tlog import TRUTH_RATE_HZ
-from sitl.autopilot import Autopilot, ParamStore
+from sitl.autopilot import ParamStore
 from sitl.command_repeats import CommandRepeats
 from sitl.commands import handle_message
 from sitl.environment import GasSensor, GustDisturbance
 from sitl.guided_commands import TargetRate, TargetStamps
 from sitl.link import Link
 from sitl.mission_protocol import MissionProtocol
+from sitl.personality import PERSONALITIES
 from sitl.profile import DEFAULT, Profile
 from sitl.simulation import NATIVE, Simulation
-from sitl.telemetry import Telemetry, landed_state
+from sitl.telemetry import landed_state
 
 if TYPE_CHECKING:
     from sitl.lockstep import LockstepClient
@@ -67,8 +68,8 @@ DRAIN_TIMEOUT_S = 0.5  # lockstep: a message the ground station sent that has no
 
 
 class Vehicle:
-    """A simulated ArduCopter-like vehicle behind a MAVLink link; to its message handlers, a
-    :class:`sitl.commands.CommandedVehicle`.
+    """A simulated ArduCopter-like (or, with ``--stock-px4``, PX4-like) vehicle behind a
+    MAVLink link; to its message handlers, a :class:`sitl.commands.CommandedVehicle`.
 
     Parameters
     ----------
@@ -80,8 +81,10 @@ class Vehicle:
     speedup : sim seconds per wall second.
     seed : seeds the sensor noise and gusts.
     signing_key : MAVLink 2 signing secret or None.
-    profile : what the vehicle imitates (sitl.profile: our default, or stock ArduCopter, whose
-        EKF origin is where it boots, so its local frame starts at the spawn point).
+    profile : what the vehicle imitates (sitl.profile: our default, stock ArduCopter or stock
+        PX4, whose EKF origins are where they boot, so their local frames start at the spawn
+        point); its firmware picks the autopilot, telemetry, handlers and parameters
+        (sitl.personality).
     truth_log : where every frame sent and received and the true state go (``--tlog``,
         sitl/truth_log.py), or None.
     """
@@ -111,15 +114,19 @@ class Vehicle:
         self.codec = new_codec(system_id, 1, signing_key)
         self.counters: Counter[str] = Counter()
         self._text_id = 0  # the id of the last long STATUSTEXT's chunks
+        personality = PERSONALITIES[profile.firmware]
+        self.handlers = personality.handlers
         self.params = ParamStore(
             params_path,
             {
+                **personality.param_defaults,
                 "SYSID_THISMAV": system_id,
                 "SIM_NOISE_REL": scenario.sensor.noise_rel,
                 "SIM_NOISE_ABS": scenario.sensor.noise_abs,
                 "SIM_PLUME_HZ": scenario.sensor.rate_hz,
             },
             stock=profile.stock_params,
+            extra=personality.extra_params,
         )
         self.plume = plume_from_section(scenario.plume)
         self.seed = seed
@@ -131,10 +138,11 @@ class Vehicle:
         self.clock_offset_steps = 0  # the fleet's sim time minus ours, in steps (lockstep)
         self._truth_every = max(1, round(1.0 / (TRUTH_RATE_HZ * sim.dt)))  # steps per sample
         self._truth_next = self._truth_every  # the fleet step of the next truth sample
-        self.autopilot = Autopilot(sim, self.params, self.announce, profile.position_ready_s)
+        self.autopilot = personality.autopilot(sim, self.params, self.announce,
+                                               profile.position_ready_s)  # fmt: skip
         self.sensor = GasSensor(self.plume, seed=seed, response_s=scenario.sensor.response_s,
                                 threshold=scenario.sensor.threshold)  # fmt: skip
-        self.telemetry = Telemetry(self)
+        self.telemetry = personality.telemetry(self)
         mission_path = params_path.with_suffix(".mission.json") if params_path else None
         self.missions = MissionProtocol(self, mission_path)
         self.repeats = CommandRepeats()  # retried take-offs, relative yaws ... run once
@@ -161,12 +169,14 @@ class Vehicle:
             self.truth_log.write(data)
 
     def announce(self, severity: int, text: str) -> None:
-        """A STATUSTEXT to every peer (a text over 50 bytes in chunks, protocol/statustext.py)
-        and a log line."""
+        """A STATUSTEXT to every peer (a text over 50 bytes in chunks, protocol/statustext.py;
+        when the telemetry lets it go, :meth:`Telemetry.texts_out`) and a log line."""
         log.info("sysid %d t=%.2f: %s", self.system_id, self.autopilot.time_s, text)
         self._text_id = self._text_id % 65535 + 1
-        for chunk, text_id, seq in statustext_chunks(text, self._text_id):
-            self.send(mav.MAVLink_statustext_message(severity, chunk, text_id, seq))
+        chunks = [mav.MAVLink_statustext_message(severity, chunk, text_id, seq)
+                  for chunk, text_id, seq in statustext_chunks(text, self._text_id)]  # fmt: skip
+        for msg in self.telemetry.texts_out(chunks):
+            self.send(msg)
 
     def on_params_changed(self) -> None:
         """Apply parameter values: gains, sensor noise, gusts, stream rates."""
@@ -240,7 +250,7 @@ class Vehicle:
             if self.truth_log is not None:
                 self.truth_log.write(msg.get_msgbuf())
             try:
-                handle_message(self, msg)
+                handle_message(self, msg, self.handlers)
             except Exception:  # a handler bug must not take the vehicle down
                 self.counters["handler_errors"] += 1
                 log.exception("sysid %d: error handling %s", self.system_id, msg.get_type())

@@ -66,6 +66,16 @@ def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
                           text=True, timeout=timeout, cwd=cwd)  # fmt: skip
 
 
+def fly_model_sensor_gcs(urls: list[str], out: Path, speedup: float, timeout: float = 600):
+    """``plumefleet gcs URLS --sensor model`` (no bus, no view) until it ends; returns the
+    CompletedProcess (text). ``urls``: ``--vehicle URL`` pairs."""
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--sensor", "model", "--speedup",
+         str(speedup), "--rerun", "off", "--zenoh", "off", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+    )  # fmt: skip
+
+
 class SitlProcess:
     """A ``python -m sitl`` child process; always terminated by ``close``."""
 

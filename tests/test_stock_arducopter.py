@@ -4,10 +4,8 @@ position estimate, its parameter types, an EKF origin of its own), three over TC
 ArduCopter SITL's tcp:5760) and three over UDP, from one ground station."""
 
 import json
-import subprocess
-import sys
 
-from mavclient import ROOT, SitlProcess
+from mavclient import SitlProcess, fly_model_sensor_gcs
 
 from gcs.launcher import free_tcp_port
 from gcs.search.starts import start_positions
@@ -36,11 +34,7 @@ def test_gcs_flies_stock_arducopter_like_vehicles_over_tcp_and_udp(tmp_path):
                 urls += ["--vehicle", f"udpout:127.0.0.1:{sitl.port}"]
             sitls.append(sitl)
         out = tmp_path / "out"
-        gcs = subprocess.run(
-            [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--sensor", "model",
-             "--speedup", "10", "--rerun", "off", "--zenoh", "off", "--out", str(out)],
-            cwd=ROOT, capture_output=True, text=True, timeout=400,
-        )  # fmt: skip
+        gcs = fly_model_sensor_gcs(urls, out, speedup=10, timeout=400)
     finally:
         for s in sitls:
             s.close()

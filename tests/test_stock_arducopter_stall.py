@@ -33,13 +33,10 @@ another run. Each instance runs in its own directory (eeprom.bin, logs/).
 
 from __future__ import annotations
 
-import contextlib
-import itertools
 import json
 import math
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -47,17 +44,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from mavclient import ROOT, stop_process
+from real_autopilots import arducopter_or_skip, closest_pair, in_namespace, namespace_or_skip
 
-from gcs.child_process import die_with_parent
 from gcs.search.starts import start_positions
 from protocol.frames import geodetic_from_ned, ned_from_geodetic
 from protocol.scenario import load_scenario
 
-ARDUCOPTER_ENV = "PLUMEFLEET_ARDUCOPTER"
-ARDUPILOT_DIR_ENV = "PLUMEFLEET_ARDUPILOT_DIR"
-DEFAULTS = Path("Tools/autotest/default_params/copter.parm")
 VEHICLES = 3
 SPEEDUP = 5
 STOP_WALL_S = 5.0
@@ -68,58 +61,6 @@ MIN_SEPARATION_M = 0.5
 BRAKE_HOLD_M = 1.5  # BRAKE's stop from the search's speeds, then a hold (mode_brake.cpp)
 HOME_YAW_DEG = 353
 TRACEBACK = "Traceback (most recent call"
-ENTER = ["-U", "-n", "--preserve-credentials"]  # nsenter: the holder's user + net namespace
-
-
-def _arducopter_or_skip() -> tuple[Path, Path]:
-    """(the arducopter binary, its copter.parm), or skip saying what is missing."""
-    named = os.environ.get(ARDUCOPTER_ENV)
-    if not named:
-        pytest.skip(f"no ArduCopter SITL binary: set {ARDUCOPTER_ENV} to ArduPilot's "
-                    "build/sitl/bin/arducopter")  # fmt: skip
-    binary = Path(named).expanduser().resolve()
-    if not (binary.is_file() and os.access(binary, os.X_OK)):
-        pytest.skip(f"{ARDUCOPTER_ENV}={named} is not an executable file")
-    trees = [Path(d).expanduser() for d in [os.environ.get(ARDUPILOT_DIR_ENV)] if d]
-    trees += binary.parents[:5]  # build/sitl/bin/arducopter sits 3 below the tree
-    for tree in trees:
-        if (tree / DEFAULTS).is_file():
-            return binary, tree / DEFAULTS
-    pytest.skip(f"no {DEFAULTS} beside {binary} (its ArduPilot tree) nor under "
-                f"{ARDUPILOT_DIR_ENV}")  # fmt: skip
-
-
-def _namespace_or_skip() -> subprocess.Popen:
-    """A process holding a new user + network namespace with its loopback up, or skip."""
-    for tool in ("unshare", "nsenter", "ip"):
-        if shutil.which(tool) is None:
-            pytest.skip(f"{tool} is not installed (util-linux / iproute2)")
-    holder = subprocess.Popen(["unshare", "-rn", "sleep", "3600"], stderr=subprocess.PIPE,
-                              preexec_fn=die_with_parent)  # fmt: skip
-    for _ in range(500):  # unshare execs sleep once the namespaces and the uid map are made
-        if holder.poll() is not None:
-            reason = holder.stderr.read().decode(errors="replace").strip()
-            pytest.skip(f"cannot make a user + network namespace here: {reason}")
-        with contextlib.suppress(OSError):
-            if Path(f"/proc/{holder.pid}/comm").read_text().strip() == "sleep":
-                break
-        time.sleep(0.02)
-    up = subprocess.run(["nsenter", "-t", str(holder.pid), *ENTER, "ip", "link", "set", "lo",
-                         "up"], capture_output=True, text=True)  # fmt: skip
-    if up.returncode != 0:
-        stop_process(holder)
-        pytest.skip(f"cannot bring up the namespace's loopback: {up.stderr.strip()}")
-    return holder
-
-
-def _in_namespace(holder: subprocess.Popen, cmd: list[str], log: Path, **kw) -> subprocess.Popen:
-    """``cmd`` inside ``holder``'s namespace (nsenter execs it: the PID is the command's),
-    stdout and stderr into ``log``; SIGTERM if the test process dies without cleaning up."""
-    with log.open("w") as f:
-        return subprocess.Popen(
-            ["nsenter", "-t", str(holder.pid), *ENTER, *cmd],
-            stdout=f, stderr=subprocess.STDOUT, preexec_fn=die_with_parent, **kw,
-        )  # fmt: skip
 
 
 def _wait_for_iteration(gcs: subprocess.Popen, log: Path, k: int, wall_s: float) -> None:
@@ -144,24 +85,6 @@ def _tracks(records: list[dict], kind: str, origin) -> dict[int, np.ndarray]:
                 (r["t"], *ned_from_geodetic(origin, r["lat"], r["lon"], r["alt"]))
             )
     return {s: np.array(sorted(v)) for s, v in rows.items()}
-
-
-def _closest_pair(tracks: dict[int, np.ndarray]) -> tuple[float, tuple[int, int], float]:
-    """(distance m, pair, wall s) of the closest approach of any two tracks, each
-    interpolated (linearly, in wall time) at the other's samples where both exist."""
-    best = (math.inf, (0, 0), 0.0)
-    for a, b in itertools.combinations(sorted(tracks), 2):
-        for p, q in ((tracks[a], tracks[b]), (tracks[b], tracks[a])):
-            t = p[:, 0]
-            inside = (t >= q[0, 0]) & (t <= q[-1, 0])
-            if not inside.any():
-                continue
-            other = np.column_stack([np.interp(t[inside], q[:, 0], q[:, i]) for i in (1, 2, 3)])
-            dist = np.linalg.norm(p[inside, 1:] - other, axis=1)
-            i = int(np.argmin(dist))
-            if dist[i] < best[0]:
-                best = (float(dist[i]), (a, b), float(t[inside][i]))
-    return best
 
 
 def _modes_between(records: list[dict], sysid: int, t0: float, t1: float) -> list[int]:
@@ -192,12 +115,12 @@ def _transitions(records: list[dict], sysid: int, t_ref: float) -> list[tuple[fl
 def fly_and_stall(tmp_path: Path) -> dict:
     """Fly the mission with the GCS stopped mid-search; returns what the claims are judged
     on: the GCS process, OUT, the observer's records, the stop's wall times and the logs."""
-    binary, defaults = _arducopter_or_skip()
+    binary, defaults = arducopter_or_skip()
     scenario = load_scenario("paper")
     origin = (scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
     starts = start_positions(scenario, VEHICLES, 0)
     out = tmp_path / "out"
-    holder = _namespace_or_skip()
+    holder = namespace_or_skip()
     vehicles: list[subprocess.Popen] = []
     gcs = observer = None
     t_stop = t_cont = math.nan
@@ -207,7 +130,7 @@ def fly_and_stall(tmp_path: Path) -> dict:
             lat, lon, alt = geodetic_from_ned(origin, n, e, 0.0)
             cwd = tmp_path / f"arducopter-{i}"
             cwd.mkdir()
-            vehicles.append(_in_namespace(holder, [
+            vehicles.append(in_namespace(holder, [
                 str(binary), "-I", str(i), "--model", "quad", "--speedup", str(SPEEDUP),
                 "--sysid", str(i + 1), "-w",
                 "--defaults", str(defaults),
@@ -215,13 +138,13 @@ def fly_and_stall(tmp_path: Path) -> dict:
             ], cwd / "arducopter.log", cwd=cwd))  # fmt: skip
         urls = [a for i in range(VEHICLES) for a in ("--vehicle", f"tcp:127.0.0.1:{5760 + 10 * i}")]
         log = tmp_path / "gcs.log"  # its progress lines (stderr) and its last words
-        gcs = _in_namespace(holder, [
+        gcs = in_namespace(holder, [
             sys.executable, "-m", "gcs.cli", "gcs", *urls, "--sensor", "model", "--speedup",
             str(SPEEDUP), "--scenario", "paper", "--rerun", "off", "--zenoh", "off",
             "--out", str(out),
         ], log, cwd=ROOT)  # fmt: skip
         observed = tmp_path / "observed.jsonl"
-        observer = _in_namespace(holder, [
+        observer = in_namespace(holder, [
             sys.executable, str(Path(__file__).with_name("arducopter_observer.py")),
             str(observed), *[f"tcp:127.0.0.1:{5762 + 10 * i}" for i in range(VEHICLES)],
         ], tmp_path / "observer.log", cwd=ROOT)  # fmt: skip
@@ -282,12 +205,12 @@ def test_stock_arducopter_brakes_while_the_gcs_is_stopped_and_rejoins(tmp_path):
     truth = _tracks(records, "sim", run["origin"])
     ekf = _tracks(records, "gpi", run["origin"])
     assert sorted(truth) == sorted(ekf) == list(sysids), (sorted(truth), sorted(ekf))
-    closest = _closest_pair(truth)
+    closest = closest_pair(truth)
     held = {s: round(_brake_extent(records, truth, s), 3) for s in sysids}
     report = {"converged": converged, "iterations": summary["iterations"],
               "error_m": summary["error_m"], "sim_wall_ratio": summary["sim_wall_ratio"],
               "gcs_min_separation_m": summary["min_separation_m"], "truth_closest": closest,
-              "ekf_closest": _closest_pair(ekf), "wall_s": round(run["wall_s"], 1),
+              "ekf_closest": closest_pair(ekf), "wall_s": round(run["wall_s"], 1),
               "brake_extent_m": held, "modes": seen}  # fmt: skip
     print(json.dumps(report))
     assert max(held.values()) <= BRAKE_HOLD_M, report  # stopped and held where it braked

@@ -16,11 +16,10 @@ import numpy as np
 
 from gcs.flight.context import FlightContext
 from gcs.flight.link_watch import LinkWatch
-from gcs.flight.members import Particle, flies_guided, mode_name
+from gcs.flight.members import Particle
 from gcs.flight.recovery import Recovery
 from gcs.flight.takeoff import START_TIMEOUT_SIM_S, TakeOff
 from gcs.link.vehicle_link import CommandFailed, VehicleLink
-from protocol.modes import CopterMode
 
 __all__ = ["Landing", "landing_spots"]
 
@@ -76,7 +75,7 @@ class Landing:
                   if not p.active and p.vehicle.state.position_local is not None]  # fmt: skip
         pos = ctx.fleet.positions([p.vehicle.sysid for p in [*active, *others]])
         spacing = 2.0 * max(ctx.scenario.mission.separation_m, 1.0)
-        own = np.array([not flies_guided(p.vehicle) for p in active] + [True] * len(others))
+        own = np.array([not p.vehicle.follows_targets() for p in active] + [True] * len(others))
         spots = landing_spots(pos, spacing, own)
         return {p.vehicle.sysid: spot for p, spot in zip(active, spots, strict=False)}
 
@@ -103,7 +102,7 @@ class Landing:
                 served = self._assign_spots()  # one taken back: a spot for it too
             if not self.recovery.tasks and all(
                 math.dist(p.vehicle.position_ned[:2], p.target[:2]) < 0.5
-                for p in ctx.active() if flies_guided(p.vehicle)
+                for p in ctx.active() if p.vehicle.follows_targets()
             ):  # fmt: skip
                 return  # (one whose GCS failsafe landed it is landing already)
             late_s = await ctx.clock.sleep(ctx.guard_period_s)
@@ -144,7 +143,7 @@ class Landing:
         try:
             await getattr(v, command)()
         except CommandFailed:
-            if v.state.armed and v.state.mode not in (CopterMode.LAND, CopterMode.RTL):
+            if v.state.armed and not v.dialect.lands_on_its_own(v.state.mode):
                 raise
-            self.ctx.event(f"vehicle {v.sysid}: already {mode_name(v.state.mode)}"
+            self.ctx.event(f"vehicle {v.sysid}: already {v.mode_name()}"
                            f"{'' if v.state.armed else ', landed'}")  # fmt: skip

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from gcs.flight.context import FlightContext
-from gcs.flight.members import MissionFailed, Particle, flies_guided, mode_name
+from gcs.flight.members import MissionFailed, Particle
 
 __all__ = ["HEARTBEAT_PERIOD_SIM_S", "LOST_AFTER_HEARTBEATS", "LinkWatch"]
 
@@ -109,9 +109,9 @@ class LinkWatch:
                 silent_s = (now - v.state.heartbeat_wall) * ctx.clock.speedup
                 ctx.drop(p, f"vehicle {v.sysid} lost: no heartbeat for {silent_s:.1f} sim s; "
                             "dropped from the swarm")  # fmt: skip
-            elif p.active and alive and not flies_guided(v):
+            elif p.active and alive and not v.follows_targets():
                 armed = "armed" if v.state.armed else "disarmed"
-                ctx.drop(p, f"vehicle {v.sysid} lost: heard in {mode_name(v.state.mode)}, "
+                ctx.drop(p, f"vehicle {v.sysid} lost: heard in {v.mode_name()}, "
                             f"{armed}; dropped from the swarm")  # fmt: skip
             elif (not p.active and p.lost_at_s and alive and not self.returning(v.sysid)
                   and ctx.clock.now() >= p.take_back_after_s):  # fmt: skip

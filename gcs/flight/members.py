@@ -15,7 +15,6 @@ import numpy as np
 
 from gcs.link.vehicle_link import VehicleLink
 from protocol.mavlink import mavlink as mav
-from protocol.modes import CopterMode
 
 __all__ = [
     "COLUMN_PHASES",
@@ -23,8 +22,6 @@ __all__ = [
     "MissionFailed",
     "Particle",
     "airborne",
-    "flies_guided",
-    "mode_name",
 ]
 
 # The vehicle phases whose target the sender sends (gcs/flight/targets.py); in every other
@@ -65,18 +62,6 @@ class Particle:
     gcs_failsafe: dict = field(default_factory=dict)
 
 
-def flies_guided(v: VehicleLink) -> bool:
-    """The vehicle's last heartbeat says GUIDED and armed (it follows GUIDED targets)."""
-    return v.state.armed and v.state.mode == CopterMode.GUIDED
-
-
 def airborne(v: VehicleLink) -> bool:
     """Armed and not reported on the ground: in the air, or about to be."""
     return v.state.armed and v.state.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
-
-
-def mode_name(number: int) -> str:
-    try:
-        return CopterMode(number).name
-    except ValueError:
-        return str(number)

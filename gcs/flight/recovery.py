@@ -18,11 +18,10 @@ import numpy as np
 
 from gcs.flight.context import FlightContext
 from gcs.flight.link_watch import FAIL_AFTER_MIN_WALL_S, LinkWatch
-from gcs.flight.members import MissionFailed, Particle, flies_guided, mode_name
+from gcs.flight.members import MissionFailed, Particle
 from gcs.flight.takeoff import START_TIMEOUT_SIM_S, TakeOff
 from gcs.link.vehicle_link import CommandFailed, VehicleLink, streams_for
 from protocol.mavlink import mavlink as mav
-from protocol.modes import CopterMode
 
 __all__ = ["Recovery"]
 
@@ -74,13 +73,14 @@ class Recovery:
             # disarmed: restarted, or landed by its failsafe (ArduCopter disarms on touchdown);
             # the landed state is not trusted here, its stream may be off on a budget
             grounded = not st.armed
-            if grounded or st.mode != CopterMode.GUIDED:
-                ctx.event(f"vehicle {v.sysid} is back in {mode_name(st.mode)}, "
+            if grounded or not v.dialect.follows_targets(st.mode):
+                ctx.event(f"vehicle {v.sysid} is back in {v.mode_name()}, "
                           f"{'armed' if st.armed else 'disarmed'}"
                           f"{' on the ground' if grounded else ''}: taking it back")  # fmt: skip
                 if grounded and not late:  # streams asked for just now when late
                     await self._fresh_position(v)
-                await v.set_mode(CopterMode.GUIDED)
+                if not grounded or v.dialect.guided_before_takeoff:  # PX4: after take-off
+                    await v.follow_targets()
                 if grounded:
                     # its target, but not below the search volume (a landed one's is the ground)
                     target_d = min(float(p.target[2]), ctx.scenario.search.max_ned[2])
@@ -146,7 +146,7 @@ class Recovery:
         for p in ctx.particles:
             v = p.vehicle
             grounded = v.state.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
-            flying = flies_guided(v) and not grounded
+            flying = v.follows_targets() and not grounded
             if not p.active and p.lost_at_s and v.alive(window) and flying:
                 p.target = np.array(v.position_ned, float)  # hold there until the final action
                 ctx.rejoin(p)
@@ -162,7 +162,7 @@ class Recovery:
         end = clock.now() + POSITION_TIMEOUT_SIM_S
         p.target = np.array(hold_ned, float)
         p.phase = "recovery"
-        while not flies_guided(p.vehicle):
+        while not p.vehicle.follows_targets():
             if clock.now() > end:
                 raise CommandFailed(f"vehicle {p.vehicle.sysid}: heartbeat not GUIDED and "
                                     f"armed within {POSITION_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip

@@ -24,7 +24,6 @@ from gcs.flight.members import MissionFailed, Particle
 from gcs.flight.targets import TargetSender
 from gcs.link.link_budget import budget_vehicles
 from gcs.link.vehicle_link import CommandFailed, streams_for
-from protocol.modes import CopterMode
 
 __all__ = ["TakeOff"]
 
@@ -89,11 +88,12 @@ class TakeOff:
         await v.request_version()
         await v.request_streams(streams_for(self.ctx.sensor), warn=self.ctx.event)
         await v.request_origin()
+        name, to_m_s = v.dialect.top_speed
         try:  # its keep-out sphere grows at this speed when it is not heard
-            p.top_speed_m_s = max(await v.read_param("WPNAV_SPEED", timeout_wall_s=1.0) / 100, 1)
+            p.top_speed_m_s = max(await v.read_param(name, timeout_wall_s=1.0) * to_m_s, 1)
         except CommandFailed:
-            log.info("vehicle %d: no WPNAV_SPEED; top speed taken as %.0f m/s",
-                     v.sysid, p.top_speed_m_s)  # fmt: skip
+            log.info("vehicle %d: no %s; top speed taken as %.0f m/s",
+                     v.sysid, name, p.top_speed_m_s)  # fmt: skip
         p.gcs_failsafe = await set_gcs_failsafe(v, self.ctx.scenario.mission, self.ctx.event)
         p.configured = True
 
@@ -101,7 +101,7 @@ class TakeOff:
         """GUIDED, arm, climb: ``transition(name)`` announces each step."""
         transition("guided")
         ctx = self.ctx
-        await self.each("GUIDED", lambda p: p.vehicle.set_mode(CopterMode.GUIDED), late_ok=True)
+        await self.each("GUIDED", self._guided_on_the_ground, late_ok=True)
         transition("arm")
         await self.each("arming", lambda p: p.vehicle.arm(ARM_TIMEOUT_SIM_S, log=ctx.event),
                         late_ok=True)  # fmt: skip
@@ -109,6 +109,13 @@ class TakeOff:
         ctx.enter("take off")
         await self.each("take-off", lambda p: self.arm_and_climb(p, p.start_ned[2]),
                         late_ok=True)  # fmt: skip
+
+    @staticmethod
+    async def _guided_on_the_ground(p: Particle) -> None:
+        """ArduCopter's GUIDED before arming (its take-off needs it); PX4 enters OFFBOARD
+        once its take-off has begun (:meth:`_climb`)."""
+        if p.vehicle.dialect.guided_before_takeoff:
+            await p.vehicle.follow_targets()
 
     async def arm_and_climb(self, p: Particle, target_d: float, again: bool = False) -> None:
         """Arm ``p``'s vehicle (at once when it still is), wait for a clear column above it
@@ -159,7 +166,9 @@ class TakeOff:
         """Take ``p`` off from where it stands towards mission-frame down ``target_d`` (m, at
         least 2 m up) and return once it is half way; CommandFailed if it is refused or
         has not got there within CLIMB_TIMEOUT_SIM_S. It climbs on its own (no target
-        sent; an obstacle to the others)."""
+        sent; an obstacle to the others). PX4 then goes from AUTO.TAKEOFF to OFFBOARD,
+        holding the rest of the climb's column (its own mode would stop at the take-off
+        altitude and loiter, deaf to targets)."""
         v, clock = p.vehicle, self.ctx.clock
         home_d = v.position_ned[2]
         altitude = max(2.0, home_d - target_d)
@@ -171,6 +180,9 @@ class TakeOff:
                 raise CommandFailed(f"vehicle {v.sysid}: take-off did not climb "
                                     f"within {CLIMB_TIMEOUT_SIM_S:.0f} sim s")  # fmt: skip
             await clock.sleep(0.2)
+        if not v.dialect.guided_before_takeoff:
+            n, e, _ = v.position_ned
+            await v.follow_targets((n, e, target_d))
 
     async def go_to_start(self) -> None:
         ctx = self.ctx

@@ -78,7 +78,7 @@ class TargetSender:
         action = p.gcs_failsafe.get("action")
         if action == "land":
             reach = max(reach, -float(pos[2]))  # its column, down to the mission's ground
-        elif action not in ("brake", "off"):
+        elif action not in ("brake", "hold", "off"):
             reach = LOST_KEEP_OUT_MAX_M
         return min(p.top_speed_m_s * over_s, reach)
 

@@ -2,7 +2,8 @@
 
 A vehicle appears when its first HEARTBEAT arrives on any transport (so a listening
 ``udpin`` port can serve many vehicles), and the GCS heart-beats to each at GCS_HEARTBEAT_HZ
-(2 Hz) of sim time.
+(2 Hz) of sim time. Once a PX4 vehicle is heard, every vehicle's last target is kept
+streaming too (gcs/link/autopilot_dialect.py: PX4 leaves OFFBOARD without a stream).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gcs.link.autopilot_dialect import SETPOINT_PERIOD_S
 from gcs.link.clock import MissionClock
 from gcs.link.link_budget import GCS_HEARTBEAT_HZ
 from gcs.link.transport import Address, Transport, open_transport
@@ -57,6 +59,7 @@ class Fleet:
         self._arrived = asyncio.Event()
         self._heartbeat_task: asyncio.Task | None = None
         self._wake_task: asyncio.Task | None = None
+        self._setpoint_task: asyncio.Task | None = None
         # lockstep (gcs/link/lockstep.py): every message arriving goes here instead, and the
         # barrier hands them to deliver() in a fixed order
         self.inbox: Callable[[Any, Address, Transport], None] | None = None
@@ -104,6 +107,8 @@ class Fleet:
             self._arrived.set()
         vehicle.address = addr  # a vehicle that reconnects from a new port is followed
         vehicle.transport = transport
+        if self._setpoint_task is None and vehicle.dialect.streams_setpoints:
+            self._setpoint_task = asyncio.get_running_loop().create_task(self._setpoints())
         boot_ms = getattr(msg, "time_boot_ms", None)
         if boot_ms is not None and (self.members is None or sysid in self.members):
             self.clock.observe(sysid, boot_ms / 1000.0)
@@ -143,6 +148,14 @@ class Fleet:
                 self.flight_log.tick()
             await self.clock.pause(1.0 / (GCS_HEARTBEAT_HZ * self.clock.speedup))
 
+    async def _setpoints(self) -> None:
+        """Every vehicle's last target again once SETPOINT_PERIOD_S of sim time has passed
+        since it went out (VehicleLink.keep_setpoint: only those whose dialect streams)."""
+        while True:
+            for vehicle in self.vehicles.values():
+                vehicle.keep_setpoint()
+            await self.clock.pause(SETPOINT_PERIOD_S / (2.0 * self.clock.speedup))
+
     async def wait_for(self, count: int, timeout_wall_s: float) -> None:
         """Wait until ``count`` vehicles have heart-beaten (or the timeout passes)."""
         loop = asyncio.get_running_loop()
@@ -158,7 +171,7 @@ class Fleet:
         return np.array([self.vehicles[s].position_ned for s in sysids], dtype=float)
 
     def close(self) -> None:
-        for task in (self._heartbeat_task, self._wake_task):
+        for task in (self._heartbeat_task, self._wake_task, self._setpoint_task):
             if task is not None:
                 task.cancel()
         for transport in self.transports:

@@ -1,10 +1,12 @@
 """One vehicle as the GCS sees it: its latest state and a small awaitable API over MAVLink.
 
-Modelled on MAVSDK-Python's action/telemetry/param plugins: ``set_mode``, ``arm``,
+Modelled on MAVSDK-Python's action/telemetry/param plugins: ``follow_targets``, ``arm``,
 ``takeoff``, ``goto``, ``land``, ``read_param``, and telemetry as time-stamped state. The
-mission never touches raw MAVLink. Positions are converted between the vehicle's own
-LOCAL_NED origin (its GPS_GLOBAL_ORIGIN) and the mission frame, so real autopilots with
-origins of their own line up with SITL drones that share the scenario's.
+mission never touches raw MAVLink, nor mode numbers: each vehicle is flown in its own
+autopilot's dialect (ArduCopter's GUIDED, PX4's OFFBOARD under a setpoint stream; learnt
+from its heartbeat, gcs/link/autopilot_dialect.py). Positions are converted between the
+vehicle's own LOCAL_NED origin (its GPS_GLOBAL_ORIGIN) and the mission frame, so real
+autopilots with origins of their own line up with SITL drones that share the scenario's.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from gcs.link.autopilot_dialect import SETPOINT_PERIOD_S, Dialect, dialect_for
 from gcs.link.clock import MissionClock
 from gcs.link.command_acks import ACK_TIMEOUT_WALL_S, AUTOPILOT_COMPONENT, CommandAcks
 from gcs.link.link_budget import BudgetPlan, TargetPacer
@@ -49,6 +52,8 @@ ORIGIN_TIMEOUT_SIM_S = 120.0  # an ArduCopter sets its EKF origin some 30 sim s 
 ORIGIN_RETRY_SIM_S = 2.0
 VERSION_WAIT_WALL_S = 1.0
 REASON_GRACE_WALL_S = 0.05  # after a refusal with no STATUSTEXT yet, wait this long for one
+OFFBOARD_LEAD_SIM_S = 1.0  # PX4: setpoints streamed this long before OFFBOARD is asked for
+MODE_CONFIRM_SIM_S = 5.0  # PX4: its heartbeat must show the mode within this
 DEFAULT_GAS_NAME = "PLUME"
 
 Warn = Callable[[str], None]
@@ -178,6 +183,22 @@ class VehicleLink:
         # stream rates, and the pacing of targets; None on links without a budget
         self.budget: BudgetPlan | None = None
         self.pacer: TargetPacer | None = None
+        # the last target sent (local frame, yaw) and when (sim s): PX4's stream resends it
+        self._setpoint: tuple[float, float, float, float] | None = None
+        self._setpoint_sent_s = -math.inf
+
+    @property
+    def dialect(self) -> Dialect:
+        """How this vehicle's autopilot is flown, from its last heartbeat."""
+        return dialect_for(self.state.autopilot)
+
+    def mode_name(self) -> str:
+        """Its current mode's name in its autopilot's words (GUIDED, OFFBOARD, ...)."""
+        return self.dialect.mode_name(self.state.mode)
+
+    def follows_targets(self) -> bool:
+        """Armed, and in the mode that follows the GCS's targets (GUIDED, OFFBOARD)."""
+        return self.state.armed and self.dialect.follows_targets(self.state.mode)
 
     # -- receiving ---------------------------------------------------------------------------
     def handle(self, msg: Any) -> None:
@@ -506,9 +527,46 @@ class VehicleLink:
             self._params.pop(name, None)
         raise CommandFailed(f"vehicle {self.sysid}: parameter {name} {failed}")
 
-    async def set_mode(self, mode: int) -> None:
-        await self.command_ok(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                              mode, what=f"mode {mode}")  # fmt: skip
+    async def follow_targets(self, hold_ned: tuple[float, float, float] | None = None) -> None:
+        """Put the vehicle in the mode that follows the GCS's targets, holding ``hold_ned``
+        (mission frame; None: where it is). ArduCopter: GUIDED (it holds its stopping point
+        until a target comes). PX4: the setpoint streams for OFFBOARD_LEAD_SIM_S first (PX4
+        refuses OFFBOARD without a live stream), then OFFBOARD, confirmed by its heartbeat
+        (PX4 acknowledges DO_SET_MODE twice: ACCEPTED from its MAVLink layer at once, then
+        commander's answer). CommandFailed names the vehicle's reason when refused."""
+        dialect = self.dialect
+        if dialect.streams_setpoints:
+            self.goto(hold_ned or self.position_ned, 0.0)
+            end = self.clock.now() + OFFBOARD_LEAD_SIM_S
+            while self.clock.now() < end:
+                await self.clock.sleep(SETPOINT_PERIOD_S)
+                self.keep_setpoint()
+        since = self._texts_seen
+        await self.command_ok(mav.MAV_CMD_DO_SET_MODE, *dialect.guided_command(),
+                              what=f"mode {dialect.guided_name}")  # fmt: skip
+        if not dialect.streams_setpoints:
+            return
+        end = self.clock.now() + MODE_CONFIRM_SIM_S
+        while not dialect.follows_targets(self.state.mode):
+            if self.clock.now() > end:
+                reason = self.reason(since, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                raise CommandFailed(
+                    f"vehicle {self.sysid}: mode {dialect.guided_name} not "
+                    f"entered within {MODE_CONFIRM_SIM_S:.0f} sim s: {reason}"
+                )
+            await self.clock.sleep(SETPOINT_PERIOD_S)
+            self.keep_setpoint()
+
+    def keep_setpoint(self) -> None:
+        """PX4: resend the last target when SETPOINT_PERIOD_S of sim time passed since it
+        went out (OFFBOARD leaves after COM_OF_LOSS_T without one; a target the guard sent
+        stays the target, as GUIDED holds its last); nothing for ArduCopter, or before the
+        first target, or while disarmed on the ground (nothing to hold)."""
+        if self._setpoint is None or not self.dialect.streams_setpoints:
+            return
+        now = self.clock.now()
+        if now - self._setpoint_sent_s >= 0.9 * SETPOINT_PERIOD_S and self.state.armed:
+            self._send_setpoint(*self._setpoint)
 
     async def arm(self, timeout_sim_s: float, log: Warn | None = None) -> None:
         """Arm, retrying with back-off (1, 2, 4, 8, 8 ... sim s) while the vehicle refuses
@@ -536,12 +594,26 @@ class VehicleLink:
         """NAV_TAKEOFF to ``altitude_m`` above home. A stock ArduCopter refuses a retried
         take-off once the first copy has lifted it off ("can't takeoff again"): a refusal
         after retries while the vehicle reports itself in the air counts as done."""
+        here = math.nan if self.dialect.takeoff_amsl else 0.0  # PX4: NaN lat, lon: where it is
         result, reason = await self.command_result(
-            mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)  # fmt: skip
+            mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, here, here,
+            self._takeoff_altitude(altitude_m))  # fmt: skip
         in_air = (mav.MAV_LANDED_STATE_TAKEOFF, mav.MAV_LANDED_STATE_IN_AIR)
         retried_in_air = self.last_attempts > 1 and self.state.landed_state in in_air
         if result != mav.MAV_RESULT_ACCEPTED and not (retried_in_air and self.state.armed):
             raise CommandFailed(f"vehicle {self.sysid}: takeoff refused: {reason}")
+
+    def _takeoff_altitude(self, altitude_m: float) -> float:
+        """NAV_TAKEOFF's param7 for a climb of ``altitude_m`` from where the vehicle is:
+        metres above home (ArduCopter), or above mean sea level (PX4: its EKF origin's
+        altitude less its local down; NaN, PX4's MIS_TAKEOFF_ALT, before the origin is
+        known)."""
+        st = self.state
+        if not self.dialect.takeoff_amsl:
+            return altitude_m
+        if st.origin_geodetic is None or st.position_local is None:
+            return math.nan
+        return st.origin_geodetic[2] - st.position_local[2] + altitude_m
 
     def goto(self, position_ned: tuple[float, float, float], yaw_rad: float | None = None) -> None:
         """Fly to a mission-frame position (SET_POSITION_TARGET_LOCAL_NED, fire and forget;
@@ -550,10 +622,16 @@ class VehicleLink:
         target = (*local, yaw_rad or 0.0)
         if self.pacer is not None and not self.pacer.due(self.clock.now(), target):
             return  # link budget: paced (see gcs/link/link_budget.py TargetPacer)
+        self._setpoint = (local[0], local[1], local[2], yaw_rad)
+        self._send_setpoint(*self._setpoint)
+
+    def _send_setpoint(self, n: float, e: float, d: float, yaw_rad: float | None) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED (local frame), position and yaw (None: none)."""
+        self._setpoint_sent_s = self.clock.now()
         mask = 0b100111111000 if yaw_rad is not None else 0b110111111000
         self.send(mav.MAVLink_set_position_target_local_ned_message(
             int(self.clock.now() * 1000) & 0xFFFFFFFF, self.sysid, 1, mav.MAV_FRAME_LOCAL_NED,
-            mask, *local, 0, 0, 0, 0, 0, 0, yaw_rad or 0.0, 0))  # fmt: skip
+            mask, n, e, d, 0, 0, 0, 0, 0, 0, yaw_rad or 0.0, 0))  # fmt: skip
 
     async def land(self) -> None:
         await self.command_ok(mav.MAV_CMD_NAV_LAND, what="land")

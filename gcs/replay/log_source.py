@@ -7,26 +7,22 @@ the log's start), and one event of the kinds gcs/live/rerun_logger.py draws, wit
 payloads of protocol/bus.py (and ``origin``: the mission frame's geodetic origin). What it
 cannot use it counts in ``skipped`` (label: count), for the report at the end.
 
-:func:`open_log` recognises the format by the file's content, not its name.
+gcs/replay/open_log.py recognises the format by the file's content, not its name.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 from typing import Any, Protocol
 
 __all__ = [
-    "ULOG_MAGIC",
     "LogSource",
     "ReplayError",
     "Step",
-    "open_log",
     "vehicle_state",
 ]
 
-ULOG_MAGIC = b"ULog\x01\x12\x35"  # a ULog file's first 7 bytes (the 8th is its version)
 Step = tuple[int, float, str, dict[str, Any]]
 
 
@@ -75,23 +71,3 @@ def vehicle_state(
         "concentration": concentration,
         "battery": None,
     }
-
-
-def open_log(path: Path, gas_name: str) -> LogSource:
-    """The source that reads ``path``: a PX4 ULog (its magic bytes) or else a tlog (records
-    as protocol/tlog.py reads them); ``gas_name`` is the NAMED_VALUE_FLOAT name of a tlog's
-    gas readings. Raises :class:`ReplayError` saying why the file cannot be replayed."""
-    try:
-        with path.open("rb") as f:
-            head = f.read(len(ULOG_MAGIC))
-    except OSError as exc:
-        raise ReplayError(f"{path}: {exc.strerror or exc}") from None
-    if not head:
-        raise ReplayError(f"{path}: empty file, not a flight log")
-    if head == ULOG_MAGIC:
-        from gcs.replay.ulog_source import UlogSource
-
-        return UlogSource(path)
-    from gcs.replay.tlog_source import TlogSource
-
-    return TlogSource(path, gas_name)

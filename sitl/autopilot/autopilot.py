@@ -19,7 +19,7 @@ from sitl.autopilot.parameters import ParamStore
 from sitl.control import ControllerGains, Setpoint
 from sitl.simulation import Simulation
 
-__all__ = ["Autopilot", "NotReady", "Refusal"]
+__all__ = ["MAX_TARGET_DISTANCE_M", "Autopilot", "NotReady", "Refusal", "absurd_target"]
 
 MODE_TICK_S = 0.02  # mode logic at 50 Hz of sim time
 LAND_DISARM_S = 1.0
@@ -30,7 +30,12 @@ ESC_EFFICIENCY, AVIONICS_W = 0.7, 5.0
 
 
 class Refusal(Exception):
-    """A command was refused; ``str()`` is the reason (sent as STATUSTEXT)."""
+    """A command was refused; ``str()`` is the reason, sent as a STATUSTEXT of MAV_SEVERITY
+    ``severity`` (WARNING unless the autopilot imitated says it louder: PX4's are CRITICAL)."""
+
+    def __init__(self, reason: str, severity: int = 4) -> None:
+        super().__init__(reason)
+        self.severity = severity
 
 
 class NotReady(Refusal):
@@ -38,7 +43,8 @@ class NotReady(Refusal):
 
 
 class Autopilot:
-    """One vehicle's flight logic around its :class:`~sitl.simulation.Simulation`.
+    """One vehicle's flight logic around its :class:`~sitl.simulation.Simulation`, with
+    ArduCopter's rules (:class:`~sitl.autopilot.px4_autopilot.Px4Autopilot` has PX4's).
 
     Parameters
     ----------
@@ -48,6 +54,8 @@ class Autopilot:
     position_ready_s : sim time at which the position estimate (EKF origin, then home) becomes
         ready; arming is refused before it, as ArduCopter refuses it before its EKF has a fix.
     """
+
+    announces_modes = True  # a STATUSTEXT "Mode NAME" on every switch
 
     def __init__(
         self,
@@ -66,6 +74,7 @@ class Autopilot:
         self.home_set = False  # ArduCopter: home is unset until the position estimate is ready
         self.home_updates = 0  # counts every time home is (re)set, so telemetry can announce it
         self.modes = {number: cls() for number, cls in (MODES | {Auto.number: Auto}).items()}
+        self.mission_mode: Auto = self.modes[CopterMode.AUTO]  # flies the stored mission
         self.mode: FlightMode = self.modes[CopterMode.STABILIZE]
         self.mah_used = 0.0
         self.last_gcs_heartbeat_s: float | None = None
@@ -74,7 +83,7 @@ class Autopilot:
         self._next_tick_s = 0.0
         self._landed_since_s: float | None = 0.0
         self._base_gains = params.controller_gains()
-        self._applied_descent: float | None = None  # None: gains must be (re)applied
+        self._applied_speeds: tuple[float, float] | None = None  # None: must be (re)applied
         self.apply_params()
 
     # -- state ------------------------------------------------------------------------------
@@ -146,7 +155,7 @@ class Autopilot:
     def apply_params(self) -> None:
         """Pick up parameter changes (gains take effect at once)."""
         self._base_gains = self.params.controller_gains()
-        self._applied_descent = None
+        self._applied_speeds = None
 
     # -- commands ---------------------------------------------------------------------------
     def arming_failure(self) -> Refusal | None:
@@ -225,7 +234,8 @@ class Autopilot:
         self.mode = mode
         mode.enter(self)
         self._next_tick_s = self.time_s  # run the new mode at once
-        self.announce(6, f"Mode {mode.name}")
+        if self.announces_modes:
+            self.announce(6, f"Mode {mode.name}")
 
     def takeoff(self, altitude_m: float) -> None:
         """GUIDED take-off to ``altitude_m`` above home, or raise :class:`Refusal`."""
@@ -262,16 +272,14 @@ class Autopilot:
             raise Refusal(f"Target ignored: mode {self.mode.name} is not GUIDED")
         if not self.armed or (self.landed and not self.taking_off):
             raise Refusal("Target ignored: not flying")
+        absurd = absurd_target(target)
+        if absurd:
+            raise Refusal(absurd)
         if target.position_ned is not None:
-            n, e, d = target.position_ned
-            if max(abs(n), abs(e), abs(d)) > MAX_TARGET_DISTANCE_M:
-                raise Refusal("Target refused: absurd position")
-            if d > self.home_ned[2]:
+            if target.position_ned[2] > self.home_ned[2]:
                 raise Refusal("Target refused: below home altitude")
             if self._fence_breach(target.position_ned):
                 raise Refusal("Target refused: outside the fence")
-        if target.velocity_ned is not None and math.hypot(*target.velocity_ned) > 50.0:
-            raise Refusal("Target refused: absurd velocity")
         self.taking_off = False
         self.mode.set_target(self, target)
 
@@ -314,25 +322,39 @@ class Autopilot:
     def _tick(self) -> None:
         self.mah_used += self.battery_current_a * MODE_TICK_S * 1000.0 / 3600.0
         if not self.home_set and self.position_ready:
-            for lane in (0, 1):  # ArduCopter SITL's two EKF3 lanes say so
-                self.announce(6, f"EKF3 IMU{lane} origin set")
-            for lane in (0, 1):
-                self.announce(6, f"EKF3 IMU{lane} is using GPS")
-            self._set_home()  # ArduCopter sets home from the first position estimate
+            self._announce_position_estimate()
+            self._set_home()  # the first position estimate sets home
         self._check_gcs_failsafe()
         if self.armed:
             self._check_failsafes()
             self._check_landed()
         self._setpoint = self.mode.run(self) if self.armed else None
-        self._apply_descent_gains()
+        self._apply_vertical_speeds()
 
-    def _apply_descent_gains(self) -> None:
+    def _announce_position_estimate(self) -> None:
+        """What the estimator says when it first has a position (ArduCopter SITL's two EKF3
+        lanes)."""
+        for lane in (0, 1):
+            self.announce(6, f"EKF3 IMU{lane} origin set")
+        for lane in (0, 1):
+            self.announce(6, f"EKF3 IMU{lane} is using GPS")
+
+    def _vertical_speeds(self) -> tuple[float, float]:
+        """(down, up) speed limits now, m/s: the gains', but LAND_SPEED in a landing's last
+        10 m."""
         down = self._base_gains.speed_down_max
         if self.mode.landing and self.position_ned[2] > self.home_ned[2] - 10.0:
             down = self.params["LAND_SPEED"] / 100.0
-        if down != self._applied_descent:
-            self.sim.controller.gains = dataclasses.replace(self._base_gains, speed_down_max=down)
-            self._applied_descent = down
+        return down, self._base_gains.speed_up_max
+
+    def _apply_vertical_speeds(self) -> None:
+        speeds = self._vertical_speeds()
+        if speeds != self._applied_speeds:
+            down, up = speeds
+            self.sim.controller.gains = dataclasses.replace(
+                self._base_gains, speed_down_max=down, speed_up_max=up
+            )
+            self._applied_speeds = speeds
 
     def _check_landed(self) -> None:
         if not self.landed:
@@ -424,3 +446,14 @@ class Autopilot:
         too_far = math.hypot(p[0] - hn, p[1] - he) > self.params["FENCE_RADIUS"]
         too_high = hd - p[2] > self.params["FENCE_ALT_MAX"]
         return too_far or too_high
+
+
+def absurd_target(target: Setpoint) -> str | None:
+    """Why a target from the GCS is absurd (a position farther than MAX_TARGET_DISTANCE_M
+    from the origin on any axis, a speed above 50 m/s), or None."""
+    pos = target.position_ned
+    if pos is not None and max(abs(x) for x in pos) > MAX_TARGET_DISTANCE_M:
+        return "Target refused: absurd position"
+    if target.velocity_ned is not None and math.hypot(*target.velocity_ned) > 50.0:
+        return "Target refused: absurd velocity"
+    return None

@@ -249,6 +249,7 @@ class Rtl(FlightMode):
     needs_flying = True
     requires_position = True
     is_autopilot = True
+    landing_text = "RTL: home reached, landing"
 
     def enter(self, ap: ModeHost) -> None:
         super().enter(ap)
@@ -268,7 +269,7 @@ class Rtl(FlightMode):
         if self.phase == "return":
             if math.hypot(n - hn, e - he) < 1.0:
                 self.phase = "land"
-                ap.announce(6, "RTL: home reached, landing")
+                ap.announce(6, self.landing_text)
             return Setpoint.hold((hn, he, self.return_d), self.hold_yaw)
         return Setpoint.hold((hn, he, 1.0), self.hold_yaw)
 

@@ -147,8 +147,10 @@ _NOT_PERSISTED = {"SYSID_THISMAV"}
 class ParamStore:
     """Parameter values, checked on every set and written to ``path`` at once.
 
-    Values come from the defaults (ArduCopter's where ours differ, ``stock_default``, when
-    ``stock``: the vehicle imitates stock ArduCopter), then ``overrides`` (what the command
+    The parameters are :data:`PARAMETERS` and ``extra`` (another autopilot's settings that
+    ours lack: sitl.autopilot.px4_parameters). Values come from the defaults (ArduCopter's
+    where ours differ, ``stock_default``, when ``stock``: the vehicle imitates stock
+    ArduCopter), then ``overrides`` (what the command
     line and the scenario say), then the file. The file is JSON ``{"NAME": value}`` holding
     only what was set by PARAM_SET, so a user's change survives a restart while a value that
     merely came from an earlier run's scenario does not pin later runs. Values in it that are
@@ -157,10 +159,15 @@ class ParamStore:
     """
 
     def __init__(
-        self, path: Path | None, overrides: dict[str, float] | None = None, stock: bool = False
+        self,
+        path: Path | None,
+        overrides: dict[str, float] | None = None,
+        stock: bool = False,
+        extra: dict[str, ParamSpec] | None = None,
     ) -> None:
         self.path = path
-        self.values = {name: float(_default(spec, stock)) for name, spec in PARAMETERS.items()}
+        self.specs = PARAMETERS | (extra or {})
+        self.values = {name: float(_default(spec, stock)) for name, spec in self.specs.items()}
         self.load_problems: list[str] = []
         self._user_set: dict[str, float] = {}
         for name, value in (overrides or {}).items():
@@ -185,14 +192,13 @@ class ParamStore:
             except ParamError as exc:
                 self.load_problems.append(f"{path}: {exc}; ignored")
 
-    @staticmethod
-    def check(name: str, value: object) -> float:
+    def check(self, name: str, value: object) -> float:
         """The value as it would be stored, or :class:`ParamError` with the reason.
 
         An integer parameter takes a fractional value as ArduPilot's ``AP_Param::set_float``
         does (0.01 towards the sign added, then truncated: 0.5 -> 0, 2.999 -> 3); the range is
         checked on the result."""
-        spec = PARAMETERS.get(name)
+        spec = self.specs.get(name)
         if spec is None:
             raise ParamError(f"unknown parameter {name!r}")
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -219,14 +225,14 @@ class ParamStore:
 
     def wire_type(self, name: str) -> int:
         """The MAV_PARAM_TYPE_* that PARAM_VALUE carries for ``name``."""
-        return PARAMETERS[name].wire_type
+        return self.specs[name].wire_type
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 
     def names(self) -> list[str]:
         """Parameter names in a stable order (the order of PARAM_VALUE.param_index)."""
-        return list(PARAMETERS)
+        return list(self.specs)
 
     def _save(self) -> None:
         if self.path is None:
