@@ -24,6 +24,7 @@ import math
 import os
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -142,3 +143,27 @@ def closest_pair(tracks: dict[int, np.ndarray]) -> tuple[float, tuple[int, int],
             if dist[i] < best[0]:
                 best = (float(dist[i]), (a, b), float(t[inside][i]))
     return best
+
+
+_STANDBY_WATCH = """
+import os, sys, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+want, end = set(map(int, sys.argv[2].split(","))), time.monotonic() + float(sys.argv[3])
+link = mavutil.mavlink_connection(sys.argv[1], source_system=254)
+while want and time.monotonic() < end:
+    msg = link.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+    if msg is not None and msg.system_status == 3:  # MAV_STATE_STANDBY: preflight checks pass
+        want.discard(msg.get_srcSystem())
+sys.exit(1 if want else 0)
+"""
+
+
+def wait_for_px4_standby(holder: subprocess.Popen, sysids: list[int], log: Path,
+                         timeout_s: float = 120.0) -> None:  # fmt: skip
+    """Listen (never send: PX4 replies to whoever spoke first) on udpin 127.0.0.1:14550 in
+    ``holder``'s namespace until every PX4 in ``sysids`` heart-beats MAV_STATE_STANDBY (its
+    preflight checks pass, some 4 sim s after boot), as a pilot waits for a ready vehicle."""
+    watch = in_namespace(holder, [sys.executable, "-c", _STANDBY_WATCH, "udpin:127.0.0.1:14550",
+                                  ",".join(map(str, sysids)), str(timeout_s)], log)  # fmt: skip
+    assert watch.wait(timeout=timeout_s + 30) == 0, log.read_text()[-2000:]

@@ -6,8 +6,9 @@ ArduCopter SITL and two PX4 flies it in one mission, each in its own dialect.
 Claims: the mission converged (the estimate within 0.5 m of the true maximum) and every
 vehicle landed and disarmed; PX4's link-loss actions were set to Hold and read back; summary
 names each vehicle's autopilot; no two vehicles came within 0.5 m, judged by the vehicles' own
-positions (each one's GLOBAL_POSITION_INT, its own estimate as it sent it, recorded in the
-ground station's flight.tlog and put in the scenario's frame), not by the GCS's figure.
+positions (each one's LOCAL_POSITION_NED, its own estimate as it sent it, recorded in the
+ground station's flight.tlog and put in the scenario's frame through its own
+GPS_GLOBAL_ORIGIN), not by the GCS's figure.
 
 Needs PX4 (``PLUMEFLEET_PX4``) and, for the mixed fleet, ArduCopter (``PLUMEFLEET_ARDUCOPTER``):
 tests/real_autopilots.py says how to build them; skipped, saying why, without them. Every
@@ -37,13 +38,17 @@ from real_autopilots import (
     namespace_or_skip,
     px4_or_skip,
     start_px4,
+    wait_for_px4_standby,
 )
 
 from gcs.search.starts import start_positions
 from protocol.frames import geodetic_from_ned, ned_from_geodetic
 from protocol.scenario import load_scenario
 
-pytestmark = pytest.mark.xdist_group("real-px4")  # PX4's instance numbers are machine-wide
+pytestmark = [
+    pytest.mark.xdist_group("real-px4"),  # PX4's instance numbers are machine-wide
+    pytest.mark.timeout(1800),  # a real-time mission: 4-6 wall minutes, more on a busy machine
+]
 
 MIN_SEPARATION_M = 0.5
 FOUND_M = 0.5
@@ -51,14 +56,25 @@ TRACEBACK = "Traceback (most recent call"
 
 
 def own_tracks(flight_tlog: Path, origin) -> dict[int, np.ndarray]:
-    """Per sysid, rows (wall s, n, e, d) of its GLOBAL_POSITION_INT (its own estimate) while
-    it was in the air (more than 1 m above where it started), in the scenario's frame."""
+    """Per sysid, rows (wall s, n, e, d) of its LOCAL_POSITION_NED (its own estimate, the
+    stream every autopilot here sends the GCS) while it was in the air (more than 1 m above
+    where it was first heard), put in the scenario's frame through its GPS_GLOBAL_ORIGIN."""
     log = mavutil.mavlink_connection(str(flight_tlog))
+    offsets: dict[int, tuple[float, float, float]] = {}
     rows: dict[int, list] = {}
-    while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
-        if msg.relative_alt > 1000:
-            n, e, d = ned_from_geodetic(origin, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            rows.setdefault(msg.get_srcSystem(), []).append((msg._timestamp, n, e, d))
+    ground: dict[int, float] = {}
+    while (msg := log.recv_match(type=["GPS_GLOBAL_ORIGIN", "LOCAL_POSITION_NED"])) is not None:
+        sysid = msg.get_srcSystem()
+        if msg.get_type() == "GPS_GLOBAL_ORIGIN":
+            offsets.setdefault(
+                sysid,
+                ned_from_geodetic(
+                    origin, msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
+                ),
+            )
+        elif sysid in offsets and msg.z < ground.setdefault(sysid, msg.z) - 1.0:
+            n0, e0, d0 = offsets[sysid]
+            rows.setdefault(sysid, []).append((msg._timestamp, n0 + msg.x, e0 + msg.y, d0 + msg.z))
     log.close()
     return {s: np.array(v) for s, v in rows.items()}
 
@@ -138,7 +154,9 @@ def fly(tmp_path: Path, kinds: list[str]) -> dict:
                 )
                 urls += ["--vehicle", f"udpout:127.0.0.1:{port}"]
                 logs.append(log)
-        if build is not None:
+        if build is not None:  # the ground station starts once every PX4 is ready
+            px4s = [i + 1 for i, kind in enumerate(kinds) if kind == "px4"]
+            wait_for_px4_standby(holder, px4s, tmp_path / "standby.log")
             urls += ["--vehicle", "udpin:127.0.0.1:14550"]
         gcs_log = tmp_path / "gcs.log"
         gcs = in_namespace(holder, [
@@ -146,13 +164,14 @@ def fly(tmp_path: Path, kinds: list[str]) -> dict:
             "--sensor", "model", "--scenario", "paper", "--rerun", "off", "--zenoh", "off",
             "--out", str(out)], gcs_log, cwd=ROOT)  # fmt: skip
         gcs.wait(timeout=1500)
+        texts = {log: log.read_text(errors="replace") for log in (gcs_log, *logs)}
     finally:
         for proc in (*procs, holder):
             stop_process(proc)
-    text = gcs_log.read_text(errors="replace")
-    for log in (gcs_log, *logs):
-        assert TRACEBACK not in log.read_text(errors="replace"), log
-    shutil.rmtree(where, ignore_errors=True)
+        shutil.rmtree(where, ignore_errors=True)
+    for log, text in texts.items():
+        assert TRACEBACK not in text, log
+    text = texts[gcs_log]
     summary = json.loads((out / "summary.json").read_text())
     return {"summary": summary, "returncode": gcs.returncode, "text": text,
             "tracks": own_tracks(out / "flight.tlog", origin)}  # fmt: skip
