@@ -15,6 +15,7 @@ from gcs.flight.failsafe_setup import set_gcs_failsafe
 from gcs.flight.members import Particle
 from gcs.flight.separation import SeparationGuard
 from gcs.flight.targets import LOST_KEEP_OUT_MAX_M, OVERSHOOT, TargetSender
+from gcs.link.autopilot_dialect import ARDUCOPTER
 from gcs.link.param_codec import param_value_as_float, param_value_for_wire
 from gcs.link.vehicle_link import CommandFailed
 from protocol.mavlink import mavlink as mav
@@ -196,6 +197,7 @@ class ParamVehicle:
     would), ``missing`` names parameters it does not have."""
 
     sysid = 3
+    dialect = ARDUCOPTER  # its heartbeat says ArduPilot
 
     def __init__(self, limit: int = 7, missing: tuple[str, ...] = ()) -> None:
         self.params = {"FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_OPTIONS": 16.0}

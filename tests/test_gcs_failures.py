@@ -145,8 +145,8 @@ def test_a_late_origin_is_waited_for_and_a_reason_is_never_a_stale_statustext(tm
         "known; flown without it" in err  # fmt: skip
     # GUIDED is refused with no STATUSTEXT: the reason is the result, not the old stream text
     _assert_failed(gcs, err, tmp_path / "out", "fewer than 2 vehicles left after GUIDED: "
-                   "vehicle 1: mode 4 refused: MAV_RESULT_UNSUPPORTED; vehicle 2: mode 4 "
-                   "refused: MAV_RESULT_UNSUPPORTED")  # fmt: skip
+                   "vehicle 1: mode GUIDED refused: MAV_RESULT_UNSUPPORTED; vehicle 2: mode "
+                   "GUIDED refused: MAV_RESULT_UNSUPPORTED")  # fmt: skip
 
 
 def _fly_sitls(tmp_path: Path, scenario: Path, params: dict, timeout_s: float):
