@@ -99,7 +99,8 @@ def test_the_map_shows_each_vehicle_where_its_pose_is(live_run):
         assert (lat - lat0) * metres_per_deg == pytest.approx(n, abs=1e-6)
         assert (lon - lon0) * metres_per_deg * math.cos(math.radians(lat0)) == pytest.approx(
             e, abs=1e-6)  # fmt: skip
-        assert len(rec.rows[f"/map/vehicles/{sysid}/trail"]) > 5
+        trail = rec.rows[f"/map/vehicles/{sysid}/trail"][-1]["GeoLineStrings:line_strings"][0]
+        assert len(trail) > 10  # a point per metre moved: take-off, approach and search
     assert {"/map/search_volume", "/map/plume_source", "/map/true_maximum"} <= set(rec.static)
 
 

@@ -174,8 +174,8 @@ def test_every_socket_of_run_its_children_and_a_view_is_on_loopback(tmp_path, re
             end = time.monotonic() + 60
             while not any(port == rerun_port and pid != run.pid for pid, port in listening):
                 assert time.monotonic() < end, "the Rerun child's gRPC server was not found"
-                time.sleep(0.5)
-                sockets = _assert_loopback(run.pid, "plumefleet run", 4)
+                time.sleep(0.5)  # the mission may have ended meanwhile: its sitl with it
+                sockets = _assert_loopback(run.pid, "plumefleet run", 1)
                 listening = {(s.pid, s.local[1]) for s in sockets if s.table.startswith("tcp")}
         _assert_loopback(view.pid, "plumefleet view", 1)
     finally:
