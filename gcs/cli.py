@@ -348,15 +348,17 @@ def _configure_logging() -> None:
     )
 
 
-def _open_live(args: argparse.Namespace, prog: str, note: str = ""):
+def _open_live(args: argparse.Namespace, prog: str, note: str = "", bus_session=None):
     """The bus and Rerun outputs the arguments ask for, or None after a one-line error;
-    ``note`` ends the bus's line."""
+    ``note`` ends the bus's line; ``bus_session``: the bus's session, opened already (it is
+    the outputs' to close, also when they fail to open)."""
     from gcs.live.live_outputs import open_live_outputs
     from gcs.live.rerun_output import RerunModeError, viewer_url
     from gcs.live.zenoh_session import BusError
 
     try:
-        live = open_live_outputs(args.rerun, args.zenoh, args.fleet, args.out, args.bus_rate)
+        live = open_live_outputs(args.rerun, args.zenoh, args.fleet, args.out, args.bus_rate,
+                                 bus_session)  # fmt: skip
     except (BusError, RerunModeError) as exc:
         fail(prog, exc)
         return None
@@ -501,41 +503,30 @@ def _run_run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # while the vehicles were starting, before the mission
         summary = _interrupted_summary(scenario, args)
     finally:
-        ends.release()
+        ends.close()
     return _report(summary, args.out, "run")
 
 
 def _fly_run(args: argparse.Namespace, scenario, vehicles, ends) -> dict | None:
-    """``run`` once its vehicles are starting: the clock's session and the live outputs
-    opened on the ports ``ends`` held, the mission flown; its summary, or None after a
-    one-line error."""
+    """``run`` once its vehicles are starting: the live outputs opened (the bus on the
+    session ``ends`` opened), the mission flown; its summary, or None after a one-line
+    error."""
     from gcs.launcher import run_mission
-    from gcs.live.zenoh_session import BusError
 
-    ends.release()  # just before the ground station listens there
-    try:
-        clock_session = ends.open_clock()
-    except BusError as exc:
-        fail("run", exc)
-        return None
     note = f" ({ends.replaced} is taken)" if ends.replaced else ""
-    live = _open_live(args, "run", note)
+    live = _open_live(args, "run", note, ends.take_bus())
     if live is None:
-        if clock_session is not None:
-            clock_session.close()
         return None
     print(_clock_line(args, ends), file=sys.stderr)
     print(_outputs_line(args.out, vehicle_logs=True), file=sys.stderr)
     try:
         vehicles.check_interrupt()  # a Ctrl-C while the live outputs opened
-        session = clock_session or (live.bus.session if args.lockstep else None)
+        session = ends.clock_session or (live.bus.session if args.lockstep else None)
         lockstep = _lockstep_settings(args, session, vehicles.started_wall)
         return run_mission(vehicles, scenario, args.speedup, args.sensor, live.listeners,
                            args.gas_name, lockstep)  # fmt: skip
     finally:
         live.close()
-        if clock_session is not None:
-            clock_session.close()
 
 
 def _add_truth_separation(summary: dict, out: Path) -> None:

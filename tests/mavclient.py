@@ -66,12 +66,15 @@ def run_plumefleet(*args: str, timeout: float = 120, cwd: Path | None = ROOT):
                           text=True, timeout=timeout, cwd=cwd)  # fmt: skip
 
 
-def fly_model_sensor_gcs(urls: list[str], out: Path, speedup: float, timeout: float = 600):
-    """``plumefleet gcs URLS --sensor model`` (no bus, no view) until it ends; returns the
-    CompletedProcess (text). ``urls``: ``--vehicle URL`` pairs."""
+def fly_model_sensor_gcs(urls: list[str], out: Path, bus: str, timeout: float = 600):
+    """``plumefleet gcs URLS --sensor model --lockstep --speedup max`` (the clock on the bus
+    ``bus``, tcp/HOST:PORT, which the vehicles were started to join with ``--lockstep
+    --zenoh BUS``; no view) until it ends; returns the CompletedProcess (text). ``urls``:
+    ``--vehicle URL`` pairs. In lockstep a busy machine slows the flight but cannot starve
+    the ground station's guard of time."""
     return subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--sensor", "model", "--speedup",
-         str(speedup), "--rerun", "off", "--zenoh", "off", "--out", str(out)],
+        [sys.executable, "-m", "gcs.cli", "gcs", *urls, "--sensor", "model", "--lockstep",
+         "--speedup", "max", "--rerun", "off", "--zenoh", bus, "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=timeout,
     )  # fmt: skip
 

@@ -2,8 +2,9 @@
 autopilot's dialect (gcs/link/autopilot_dialect.py), learnt from its heartbeat: two of our
 sitl, two that play stock ArduCopter (`--stock-arducopter`) and two that play stock PX4
 (`--stock-px4`: OFFBOARD under a setpoint stream, NAV_TAKEOFF above sea level, PX4's
-parameters). The same command line flies all three; the real PX4 and ArduCopter SITL are
-flown in tests/test_real_px4.py (skipped without them)."""
+parameters). The same command line flies all three, here in lockstep (the clock over the
+ground station's bus), so that a busy machine cannot starve its separation guard; the real PX4
+and ArduCopter SITL are flown free-running in tests/test_real_px4.py (skipped without them)."""
 
 import json
 import os
@@ -13,7 +14,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from mavclient import SitlProcess, fly_model_sensor_gcs
 from pymavlink import mavutil
 
+from gcs.launcher import free_tcp_port
 from gcs.search.starts import start_positions
+from gcs.truth_separation import closest_approach, describe
 from protocol.px4_modes import Px4Main, split_px4_mode
 from protocol.scenario import load_scenario
 
@@ -24,14 +27,16 @@ PROFILES = ([], [], ["--stock-arducopter"], ["--stock-arducopter"], ["--stock-px
 def test_one_ground_station_flies_our_sitl_arducopter_and_px4_each_in_its_dialect(tmp_path):
     starts = start_positions(load_scenario("paper"), len(PROFILES), 0)
     sitls, urls = [], []
+    out = tmp_path / "out"
+    bus = f"tcp/127.0.0.1:{free_tcp_port()}"
     try:
         for i, (profile, s) in enumerate(zip(PROFILES, starts, strict=True)):
-            sitl = SitlProcess(tmp_path, sysid=i + 1, speedup=5.0,
-                               extra=[*profile, f"--spawn={s[0]},{s[1]},0"])  # fmt: skip
+            truth = f"--tlog={out / 'logs' / f'vehicle-{i + 1}.tlog'}"
+            extra = [*profile, f"--spawn={s[0]},{s[1]},0", truth, "--lockstep", "--zenoh", bus]
+            sitl = SitlProcess(tmp_path, sysid=i + 1, extra=extra)
             sitls.append(sitl)
             urls += ["--vehicle", f"udpout:127.0.0.1:{sitl.port}"]
-        out = tmp_path / "out"
-        gcs = fly_model_sensor_gcs(urls, out, speedup=5)
+        gcs = fly_model_sensor_gcs(urls, out, bus)
     finally:
         for s in sitls:
             s.close()
@@ -39,7 +44,11 @@ def test_one_ground_station_flies_our_sitl_arducopter_and_px4_each_in_its_dialec
     assert "Traceback" not in gcs.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"] is True and summary["failure"] is None
-    assert summary["error_m"] <= 1.0 and summary["min_separation_m"] >= 0.5, summary["error_m"]
+    assert summary["error_m"] <= 1.0, summary["error_m"]
+    # kept apart by the vehicles' own truth, and as the ground station saw them
+    truth = closest_approach(out, summary)
+    assert truth["min_separation_m"] >= 0.5, describe(truth)
+    assert summary["min_separation_m"] >= 0.5, (summary["min_separation_pair"], describe(truth))
     autopilots = {s: v["autopilot"] for s, v in summary["vehicles"].items()}
     assert autopilots == {"1": "ArduPilot", "2": "ArduPilot", "3": "ArduPilot",
                           "4": "ArduPilot", "5": "PX4", "6": "PX4"}  # fmt: skip

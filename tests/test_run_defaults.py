@@ -141,10 +141,10 @@ def test_a_taken_default_port_is_replaced_and_a_given_one_is_kept_to(monkeypatch
         assert ends.replaced == given
         assert re.fullmatch(r"tcp/127\.0\.0\.1:\d+", ends.bus) and ends.bus != given
         assert ends.clock == ends.bus and not ends.private_clock  # the clock rides the bus
-        with pytest.raises(OSError):  # held until the ground station listens
+        with pytest.raises(OSError):  # listened on from before any vehicle starts
             socket.create_server(("127.0.0.1", int(ends.bus.rsplit(":", 1)[1])))
     finally:
-        ends.release()
+        ends.close()
 
 
 @pytest.mark.parametrize("zenoh_arg", ["off", "CONFIG"])
@@ -153,15 +153,13 @@ def test_the_clock_has_a_private_loopback_session_without_a_joinable_bus(tmp_pat
         zenoh_arg = str(tmp_path / "gcs.json5")
         (tmp_path / "gcs.json5").write_text("{ mode: 'peer', listen: { endpoints: [] } }")
     ends = run_endpoints(zenoh_arg, lockstep=True)
-    session = None
     try:
         assert ends.bus == zenoh_arg and ends.private_clock
         assert re.fullmatch(r"tcp/127\.0\.0\.1:\d+", ends.clock)
-        ends.release()
-        session = ends.open_clock()
-        assert session is not None
+        with pytest.raises(OSError):  # the clock's session listens there
+            socket.create_server(("127.0.0.1", int(ends.clock.rsplit(":", 1)[1])))
     finally:
-        ends.release()
-        if session is not None:
-            session.close()
-    assert run_endpoints(zenoh_arg, lockstep=False).clock is None  # free-running: no clock
+        ends.close()
+    free = run_endpoints(zenoh_arg, lockstep=False)
+    free.close()
+    assert free.clock is None and not free.private_clock  # free-running: no clock

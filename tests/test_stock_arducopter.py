@@ -15,26 +15,26 @@ from protocol.scenario import load_scenario
 def test_gcs_flies_stock_arducopter_like_vehicles_over_tcp_and_udp(tmp_path):
     starts = start_positions(load_scenario("paper"), 6, 0)
     sitls, urls = [], []
+    bus = f"tcp/127.0.0.1:{free_tcp_port()}"  # the lockstep clock's
     try:
         for i, s in enumerate(starts):
             sysid = i + 1
-            extra = ["--stock-arducopter", f"--spawn={s[0]},{s[1]},0"]
+            extra = ["--stock-arducopter", f"--spawn={s[0]},{s[1]},0", "--lockstep", "--zenoh", bus]
             if sysid <= 3:
                 port = free_tcp_port()
                 sitl = SitlProcess(
                     tmp_path,
                     sysid=sysid,
-                    speedup=10.0,
                     port=port,
                     extra=[*extra, "--mavlink", f"tcpin:127.0.0.1:{port}"],
                 )
                 urls += ["--vehicle", f"tcp:127.0.0.1:{port}"]
             else:
-                sitl = SitlProcess(tmp_path, sysid=sysid, speedup=10.0, extra=extra)
+                sitl = SitlProcess(tmp_path, sysid=sysid, extra=extra)
                 urls += ["--vehicle", f"udpout:127.0.0.1:{sitl.port}"]
             sitls.append(sitl)
         out = tmp_path / "out"
-        gcs = fly_model_sensor_gcs(urls, out, speedup=10, timeout=400)
+        gcs = fly_model_sensor_gcs(urls, out, bus, timeout=400)
     finally:
         for s in sitls:
             s.close()
@@ -42,9 +42,8 @@ def test_gcs_flies_stock_arducopter_like_vehicles_over_tcp_and_udp(tmp_path):
     assert "Traceback" not in gcs.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"] is True and summary["failure"] is None
-    # one free-running search: near the maximum, not the accuracy figure (that is measured over
-    # seeds in lockstep, benchmarks/planners.py); runs here ended 0.006-0.045 m off, and once,
-    # on a quiet machine with no stall (tick p99 3.8 ms), 0.52 m off after 39 iterations
+    # one search: near the maximum, not the accuracy figure (that is measured over seeds,
+    # benchmarks/planners.py); free-running runs here ended 0.006-0.045 m off, and once 0.52 m
     assert summary["error_m"] <= 1.0, {k: summary.get(k) for k in (
         "error_m", "iterations", "best_position_ned", "planner_estimate_ned", "gcs_tick_late_ms",
         "gcs_loop_stall_max_ms",

@@ -116,8 +116,10 @@ def test_the_harness_fails_every_test_whose_child_printed_a_traceback(tmp_path):
         assert outcomes[name] == ["PASSED", "ERROR"], (name, out[-4000:])
     assert outcomes["test_a_clean_child"] == ["PASSED"], out[-4000:]
     assert outcomes["test_opted_out"] == ["PASSED"], out[-4000:]
-    # the failure names the file and shows the traceback down to the exception
-    assert out.count("a process of this test printed a Python traceback") == len(CAUGHT)
+    # the failure names the file and shows the traceback down to the exception, once per
+    # test in the errors' section (the short summary repeats it as far as the terminal is wide)
+    errors = out.split("short test summary info")[0]
+    assert errors.count("a process of this test printed a Python traceback") == len(CAUGHT)
     assert re.search(
         r"--- \S+/fixture0/child\.log:\n +Traceback \(most recent call last\):"
         r"\n(?: .*\n)+ +ZeroDivisionError: division by zero",

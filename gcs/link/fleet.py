@@ -29,7 +29,10 @@ if TYPE_CHECKING:
 __all__ = ["Fleet"]
 
 GCS_SYSID = 255
-WAKE_PERIOD_WALL_S = 0.1  # a udpout peer not heard yet is heart-beaten this often (wall s)
+WAKE_PERIOD_WALL_S = 0.1  # a peer not heard yet is heart-beaten this often (wall s)
+# links to a vehicle that waits to be talked to (a udpout peer, a tcpin server we connected to:
+# in lockstep ours says it is linked only once the ground station spoke)
+WAKE_KINDS = ("udpout", "tcp")
 
 log = logging.getLogger("plumefleet.gcs")
 
@@ -115,16 +118,17 @@ class Fleet:
         vehicle.handle(msg)
 
     def wake(self) -> None:
-        """A heartbeat to every ``udpout`` peer: wakes vehicles that wait to be talked to."""
+        """A heartbeat over every link of WAKE_KINDS: wakes vehicles that wait to be talked
+        to."""
         for transport in self.transports:
-            if transport.kind == "udpout":
+            if transport.kind in WAKE_KINDS:
                 transport.send(frame(gcs_heartbeat(), self.encoder))
 
     async def _wake_until_heard(self) -> None:
-        """Heart-beat every ``udpout`` peer not heard from yet each WAKE_PERIOD_WALL_S of
+        """Heart-beat every link of WAKE_KINDS not heard from yet each WAKE_PERIOD_WALL_S of
         wall time: a vehicle still starting drops the first heartbeats (its port is not
         bound yet), and at 1 Hz it would be heard up to a heartbeat period late."""
-        while waiting := [t for t in self.transports if t.kind == "udpout" and not t.heard]:
+        while waiting := [t for t in self.transports if t.kind in WAKE_KINDS and not t.heard]:
             for transport in waiting:
                 transport.send(frame(gcs_heartbeat(), self.encoder))
             await asyncio.sleep(WAKE_PERIOD_WALL_S)

@@ -56,7 +56,7 @@ log = logging.getLogger("plumefleet.gcs")
 
 DEFAULT_STEP_S = 0.02  # sim s per round: 10 of the vehicle's 500 Hz controller periods
 GATHER_TIMEOUT_WALL_S = 60.0  # the most round 1 waits for the expected vehicles
-WAKE_EVERY_WALL_S = 0.25  # while gathering: heartbeats to udpout vehicles this often
+WAKE_EVERY_WALL_S = 0.25  # while gathering: heartbeats to vehicles that wait (Fleet.wake)
 DROP_AFTER_WALL_S = 5.0  # a member silent this long leaves the barrier (generous: a busy
 #                          machine may starve a process for a second or two)
 DRAIN_TIMEOUT_WALL_S = 0.5  # no message came for this long while some are due: those are lost

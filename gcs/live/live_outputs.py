@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING, Any
 from gcs.live.rerun_output import RerunMode, resolve_mode
 
 if TYPE_CHECKING:
+    import zenoh
+
     from gcs.live.bus_publisher import BusPublisher
 
 __all__ = ["LiveOutputs", "open_live_outputs"]
@@ -45,8 +47,10 @@ def open_live_outputs(
     fleet: str,
     out_dir: Path,
     state_rate_hz: float = 10.0,
+    bus_session: zenoh.Session | None = None,
 ) -> LiveOutputs:
-    """Open the bus (``zenoh_spec``: off, tcp/HOST:PORT or a config file) and the Rerun
+    """Open the bus (``zenoh_spec``: off, tcp/HOST:PORT or a config file; or publish on
+    ``bus_session``, opened for it already and closed with the outputs) and the Rerun
     logger (``rerun``); raises gcs.live.zenoh_session.BusError or RerunModeError."""
     outputs = LiveOutputs()
     try:
@@ -54,8 +58,8 @@ def open_live_outputs(
             from gcs.live.bus_publisher import BusPublisher
             from gcs.live.zenoh_session import open_session
 
-            bus = outputs.bus = BusPublisher(open_session(zenoh_spec, "listen"), fleet,
-                                             state_rate_hz)  # fmt: skip
+            session = bus_session or open_session(zenoh_spec, "listen")
+            bus = outputs.bus = BusPublisher(session, fleet, state_rate_hz)
             outputs.listeners.append(bus.listener)
             outputs._closers.append(bus.close)
         if rerun.kind != "off":
@@ -69,5 +73,7 @@ def open_live_outputs(
             outputs._closers.append(logger.close)
     except BaseException:
         outputs.close()
+        if bus_session is not None and outputs.bus is None:  # no publisher took it over
+            bus_session.close()
         raise
     return outputs

@@ -1,29 +1,28 @@
-"""The zenoh endpoints of one ``plumefleet run``: the fleet bus's and the lockstep clock's.
+"""The zenoh sessions of one ``plumefleet run``: the fleet bus's and the lockstep clock's.
 
-The bus listens on ``--zenoh`` as given; left at its default (protocol/bus.py
-DEFAULT_ENDPOINT), a port that cannot be bound (another run beside this one, or the last
-run's connections in TIME_WAIT) is replaced by a free port on the same host, so runs side by
-side and back to back all start; a ``--zenoh tcp/HOST:PORT`` given is kept to (a taken port is
-an error). The lockstep clock rides the bus when the bus is an endpoint the vehicles can join
-(``tcp/HOST:PORT`` or ``connect:...``); with ``--zenoh off`` or a config file of the user's
-(whose listening side the vehicles cannot take) it has a zenoh session of its own on a free
-loopback port (peer mode, multicast scouting off) that carries nothing but the clock. Every
-port the ground station will listen on is held from before the vehicles start
-(gcs/live/zenoh_session.py HeldPort) until just before it listens, so no other run takes it
-in between and a vehicle that connects early is refused and retries.
+Both are opened before any vehicle starts, so that nothing else can take their ports between
+a check and a listen (another run starting beside this one). The bus listens on ``--zenoh`` as
+given; left at its default (protocol/bus.py DEFAULT_ENDPOINT), a port that cannot be bound
+(another run beside this one, or the last run's connections in TIME_WAIT) is replaced by a
+free port on the same host, so runs side by side and back to back all start; a ``--zenoh
+tcp/HOST:PORT`` given is kept to (a taken port is an error). The lockstep clock rides the bus
+when the bus is an endpoint the vehicles can join (``tcp/HOST:PORT`` or ``connect:...``); with
+``--zenoh off`` or a config file of the user's (whose listening side the vehicles cannot
+take) it has a zenoh session of its own on a free loopback port (peer mode, multicast
+scouting off) that carries nothing but the clock.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from gcs.live.zenoh_session import (
-    HeldPort,
-    bus_config,
-    hold_free_port,
-    hold_listen_port,
-    open_config,
+    BusError,
+    PortTakenError,
+    endpoint_host,
+    free_port_endpoint,
+    open_session,
 )
 from protocol.bus import CONNECT_PREFIX, DEFAULT_ENDPOINT
 
@@ -32,56 +31,81 @@ if TYPE_CHECKING:
 
 __all__ = ["RunEndpoints", "run_endpoints"]
 
+FREE_PORT_TRIES = 5  # a free port found and then taken by somebody else before zenoh binds it
+
 
 @dataclass
 class RunEndpoints:
-    """Where one run's bus and clock are.
+    """Where one run's bus and clock are, and their open sessions.
 
-    bus : ``--zenoh`` as the ground station opens it (off, an endpoint, ``connect:...`` or a
+    bus : ``--zenoh`` as the ground station opened it (off, an endpoint, ``connect:...`` or a
         config file); the free port's endpoint when the default was taken.
     replaced : the default endpoint that was taken (None: not replaced).
     clock : the endpoint the vehicles reach the lockstep clock at (None: free-running).
-    private_clock : whether the clock has a session of its own (:meth:`open_clock`).
+    bus_session : the bus's open session (None: off, or handed on by :meth:`take_bus`).
+    clock_session : the clock's own session (None when it rides the bus).
     """
 
     bus: str
     replaced: str | None = None
     clock: str | None = None
-    private_clock: bool = False
-    _held: list[HeldPort] = field(default_factory=list, repr=False)
+    bus_session: zenoh.Session | None = None
+    clock_session: zenoh.Session | None = None
 
-    def release(self) -> None:
-        """Let the held ports go: call just before the ground station listens on them."""
-        for held in self._held:
-            held.release()
-        self._held.clear()
+    @property
+    def private_clock(self) -> bool:
+        """Whether the clock has a session of its own."""
+        return self.clock_session is not None
 
-    def open_clock(self) -> zenoh.Session | None:
-        """The clock's own session, listening on :attr:`clock` (None when the clock rides
-        the bus); raises gcs.live.zenoh_session.BusError."""
-        if not self.private_clock:
-            return None
-        return open_config(bus_config(self.clock, "listen"), self.clock, wait_wall_s=0.0)
+    def take_bus(self) -> zenoh.Session | None:
+        """The bus's session, now the caller's to close."""
+        session, self.bus_session = self.bus_session, None
+        return session
+
+    def close(self) -> None:
+        """Close the sessions not handed on."""
+        for session in (self.take_bus(), self.clock_session):
+            if session is not None:
+                session.close()
+        self.clock_session = None
+
+
+def _open_on_free_port(host: str) -> tuple[str, zenoh.Session]:
+    """A listening session on a free port of ``host``: its endpoint and the session. The
+    kernel's free port is free again once probed; another process may bind it before zenoh
+    does, so a taken one is tried again (FREE_PORT_TRIES)."""
+    for attempt in range(FREE_PORT_TRIES):
+        endpoint = free_port_endpoint(host)
+        try:
+            return endpoint, open_session(endpoint, "listen")
+        except PortTakenError:
+            if attempt == FREE_PORT_TRIES - 1:
+                raise
+    raise AssertionError("unreachable")  # the loop returns or raises
 
 
 def run_endpoints(zenoh_arg: str | None, lockstep: bool) -> RunEndpoints:
     """The endpoints for ``--zenoh`` ``zenoh_arg`` (None: not given, the default), their
-    listening ports held; raises gcs.live.zenoh_session.BusError for a bad spec or config
-    file, or a taken port given by the user (before any vehicle is started)."""
+    sessions open; raises gcs.live.zenoh_session.BusError for a bad spec or config file, or
+    a taken port given by the user (before any vehicle is started)."""
     spec = zenoh_arg or DEFAULT_ENDPOINT
+    ends = RunEndpoints(spec)
     if spec != "off":
-        bus_config(spec, "listen")  # only checked here: the bus opens once the vehicles run
-    held = hold_listen_port(spec, fallback=zenoh_arg is None)
-    ends = RunEndpoints(spec if held is None else held.endpoint)
-    if held is not None:
-        ends._held.append(held)
-        ends.replaced = spec if held.endpoint != spec else None
+        try:
+            ends.bus_session = open_session(spec, "listen")
+        except PortTakenError:
+            if zenoh_arg is not None:
+                raise
+            ends.bus, ends.bus_session = _open_on_free_port(endpoint_host(spec) or "127.0.0.1")
+            ends.replaced = spec
     if not lockstep:
         return ends
-    if held is not None or ends.bus.startswith(CONNECT_PREFIX):
+    if endpoint_host(ends.bus) is not None or ends.bus.startswith(CONNECT_PREFIX):
         ends.clock = ends.bus
-    else:  # off, a config file of the user's (or an endpoint that holds no port of ours)
-        private = hold_free_port()
-        ends._held.append(private)
-        ends.clock, ends.private_clock = private.endpoint, True
+        return ends
+    try:  # off, or a config file of the user's
+        ends.clock, ends.clock_session = _open_on_free_port("127.0.0.1")
+    except BusError:
+        ends.close()
+        raise
     return ends

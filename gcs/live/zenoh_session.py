@@ -10,13 +10,11 @@ that endpoint as a zenoh client (protocol/bus.py joiner_config) and listens on n
 form for a zenoh router (``plumefleet router``, gcs/live/zenoh_router.py) that the ground
 station and its vehicles all connect to, e.g. on two hosts. A client cannot open before
 something listens there, so :func:`open_session` retries for up to JOIN_WAIT_WALL_S. A
-launcher holds the port its ground station will listen on from before its vehicles start
-(:func:`hold_listen_port`, :class:`HeldPort`; gcs/live/run_endpoints.py).
+launcher opens its sessions before its vehicles start (gcs/live/run_endpoints.py).
 """
 
 from __future__ import annotations
 
-import errno
 import json
 import re
 import socket
@@ -28,8 +26,8 @@ import zenoh
 
 from protocol.bus import CONNECT_PREFIX, LONG_LEASE, joiner_config
 
-__all__ = ["JOIN_WAIT_WALL_S", "BusError", "HeldPort", "bus_config", "check_endpoint",
-           "hold_free_port", "hold_listen_port", "open_config", "open_session"]  # fmt: skip
+__all__ = ["JOIN_WAIT_WALL_S", "BusError", "PortTakenError", "bus_config", "check_endpoint",
+           "endpoint_host", "free_port_endpoint", "open_config", "open_session"]  # fmt: skip
 
 JOIN_WAIT_WALL_S = 15.0  # the most a client waits for something to listen at its endpoint
 _JOIN_RETRY_WALL_S = 0.25
@@ -39,6 +37,10 @@ _ENDPOINT = re.compile(r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):
 
 class BusError(RuntimeError):
     """The bus cannot be configured or opened; the message says why in one line."""
+
+
+class PortTakenError(BusError):
+    """The port to listen on is bound already (by another process, or in TIME_WAIT)."""
 
 
 def _zenoh_reason(exc: Exception) -> str:
@@ -106,67 +108,30 @@ def bus_config(spec: str, role: Literal["listen", "connect"]) -> zenoh.Config:
         raise BusError(f"{spec}: not a valid zenoh config: {_zenoh_reason(exc)}") from None
 
 
-def _port_taken(spec: str) -> BusError:
-    return BusError(
+def _port_taken(spec: str) -> PortTakenError:
+    return PortTakenError(
         f"zenoh cannot listen on {spec}: the port is taken (another ground "
         "station or router?); choose another PORT (or, for a ground station, --zenoh off)"
     )
 
 
-class HeldPort:
-    """A TCP port kept bound (not listening) until zenoh is about to listen on it: nobody
-    else can bind it meanwhile (another run's check, its zenoh listener), and a vehicle that
-    connects early is refused as by a closed port, so it retries."""
-
-    def __init__(self, endpoint: str, sock: socket.socket) -> None:
-        self.endpoint = endpoint  # tcp/HOST:PORT of the port held
-        self._sock = sock
-
-    def release(self) -> None:
-        """Let the port go (just before zenoh binds it)."""
-        self._sock.close()
-
-
-def _held(host: str, port: int) -> HeldPort:
-    """HOST:PORT (HOST as written in an endpoint, an IPv6 one in brackets; PORT 0: the
-    kernel's choice of a free one) bound and held; raises OSError when it cannot be bound."""
-    address = host.strip("[]")
-    sock = socket.socket(socket.AF_INET6 if ":" in address else socket.AF_INET)
-    try:
-        sock.bind((address, port))
-    except OSError:
-        sock.close()
-        raise
-    return HeldPort(f"tcp/{host}:{sock.getsockname()[1]}", sock)
-
-
-def hold_listen_port(spec: str, fallback: bool = False) -> HeldPort | None:
-    """For a plain ``tcp/HOST:PORT`` spec (one the ground station listens on), bind HOST:PORT
-    and hold it, so a launcher can refuse before it starts anything and no other process
-    takes the port before the ground station listens. Binding without SO_REUSEADDR fails as
-    zenoh's listener does, also on a port in TIME_WAIT: then the open's own "port is taken"
-    BusError, or with ``fallback`` a free port on HOST, the kernel's choice, held the same
-    (the result's endpoint says which). A bad port is check_endpoint's BusError. Other specs
-    (off, ``connect:``, config files) and addresses this host cannot bind (zenoh says why
-    when it opens) hold nothing: None."""
+def endpoint_host(spec: str) -> str | None:
+    """HOST of a plain ``tcp/HOST:PORT`` endpoint (one a ground station listens on), as
+    written (an IPv6 one in brackets); None for any other spec."""
     match = _ENDPOINT.fullmatch(spec)
-    if match is None or match[1] != "tcp":
-        return None
-    check_endpoint(spec)
-    try:
-        return _held(match[2], int(match[3]))
-    except OSError as exc:
-        if exc.errno != errno.EADDRINUSE:
-            return None
-    if not fallback:
-        raise _port_taken(spec)
-    return _held(match[2], 0)
+    return match[2] if match is not None and match[1] == "tcp" else None
 
 
-def hold_free_port() -> HeldPort:
-    """A free TCP port on 127.0.0.1, held (:class:`HeldPort`): for a bus private to one run,
-    e.g. the lockstep clock's when the fleet bus is off."""
-    return _held("127.0.0.1", 0)
+def free_port_endpoint(host: str) -> str:
+    """``tcp/HOST:PORT`` with a port of HOST that is free now (the kernel's choice); raises
+    BusError when HOST cannot be bound."""
+    address = host.strip("[]")
+    with socket.socket(socket.AF_INET6 if ":" in address else socket.AF_INET) as sock:
+        try:
+            sock.bind((address, 0))
+        except OSError as exc:
+            raise BusError(f"zenoh cannot listen on {host}: {exc.strerror}") from None
+        return f"tcp/{host}:{sock.getsockname()[1]}"
 
 
 def open_config(
