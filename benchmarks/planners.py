@@ -1,18 +1,10 @@
 """Every planner on the same scenarios, noises and seeds: how often, how fast, how close.
 
-Fleet model (in process, NOT the sitl vehicles): each drone flies toward its guarded target
-as first-order kinematics with the vehicles' limits (velocity ``Kp/Kd`` times the position
-error, as the PD loop of Table 4.2 settles to, capped at 5 m/s horizontally, 5 m/s up and
-3 m/s down, acceleration capped at g tan 30 deg horizontally and 4 m/s^2 vertically),
-integrated at 20 Hz. The mission's own code does the rest: the planner
-(:func:`gcs.planners.make_planner`) once per ``[pso] period_s`` from the same
-:class:`~gcs.planners.Observation` the mission builds, the separation guard
-(:class:`gcs.flight.separation.SeparationGuard`, with the planner's leader) at
-``[mission] guard_rate_hz``, the stopping rule (:mod:`gcs.planners.stopping`) and the source
-fit (:func:`gcs.search.source_fit.fit_source`, with the scenario's ``[estimate]``, on the
-plume's steady equivalent, as the mission fits). Readings at ``[sensor] rate_hz`` from the
-vehicles' own sensor model (:class:`sitl.environment.GasSensor`: the plume at the drone's
-position and sim time, the sensor's lag, noise and threshold).
+A thin use of ``plumefleet sweep`` (plumefleet/sweep/): the grid of every planner on three
+scenarios x three noises x 10 seeds runs on the fleet model (plumefleet/sweep/fleet_model.py:
+the mission's own planner, guard, stopping rule and source fit over first-order kinematic
+drones, NOT the sitl vehicles) on a local Dask cluster, a row per run in the sweep's table;
+the docs' table and plot are made from that table.
 
 Cases: the thesis' plume (paper), a moved 3D source (scenarios/elsewhere-3d.toml) and the
 unsteady filament plume (the built-in ``unsteady``), each with relative noise 0, 1 % and 5 %,
@@ -23,48 +15,38 @@ seed is another realisation of the meandering wind). Per planner and case: succe
 samples and sim time until that estimate came within 0.5 m and stayed, median final error
 of the global best (best reading) and of the source fit's maximum, the smallest separation.
 
-``--check-real N``: also N real ``plumefleet run`` missions per planner (paper scenario),
-beside the model's figure for the same seeds. ``--first-seed S`` flies seeds S..S+9 instead
-(a second, disjoint set: a method tuned to seeds 0-9 shows there); ``--planners`` and
-``--scenarios`` fly a part. Unless ``--no-write`` or another first seed: writes the table
-into docs/planners.md between the markers (rows of cases this run did not fly are kept)
-and docs/planners.png (error against sim time; only from a run of every case and planner).
-Prints one JSON object (per cell also each seed's final error of the estimate).
+``--check-real N``: also N real ``plumefleet run`` missions per planner (paper scenario, no
+noise: the sweep's ``mission`` kind), beside the model's figure for the same seeds.
+``--first-seed S`` flies seeds S..S+9 instead (a second, disjoint set: a method tuned to
+seeds 0-9 shows there); ``--planners`` and ``--scenarios`` fly a part; ``--table FILE``
+keeps the sweep's table (default: a temporary one); ``--from-table FILE`` runs nothing and
+makes the figures from a table a sweep wrote. Unless ``--no-write`` or another first seed:
+writes the table into docs/planners.md between the markers (rows of cases this run did not
+fly are kept) and docs/planners.png (error against sim time; only from a run of every case
+and planner). Prints one JSON object (per cell also each seed's final error of the estimate).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
-import multiprocessing
 import re
-import socket
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs.flight.separation import SeparationGuard  # noqa: E402
-from gcs.planners import PLANNERS, Observation, make_planner  # noqa: E402
-from gcs.planners.stopping import search_converged  # noqa: E402
-from gcs.search.source_fit import average_by_location, fit_source  # noqa: E402
-from gcs.search.starts import start_positions  # noqa: E402
-from protocol.plume import plume_from_section  # noqa: E402
-from protocol.scenario import Scenario, load_scenario  # noqa: E402
-from sitl.environment import GasSensor  # noqa: E402
+from gcs.planners import PLANNERS  # noqa: E402
+from gcs.progress import Progress  # noqa: E402
+from plumefleet.sweep.grid import build_grid  # noqa: E402
+from plumefleet.sweep.runner import dask_client, run_sweep  # noqa: E402
+from plumefleet.sweep.table import SweepTable, latest_rows, read_table  # noqa: E402
 
-DT = 0.05  # s, fleet model step
-GAIN = 2.0  # Kp / Kd, 1/s: the PD loop's speed per metre of error
-SPEED_XY, SPEED_UP, SPEED_DOWN = 5.0, 5.0, 3.0  # m/s
-ACCEL_XY, ACCEL_Z = 9.81 * math.tan(math.radians(30.0)), 4.0  # m/s^2
 NOISES = (0.0, 0.01, 0.05)
 SEEDS = range(10)
 RUN_ALL_ARGS = ["--check-real", "2"]  # benchmarks/run_all.py: the real missions too
@@ -116,170 +98,6 @@ SCENARIOS = {
     "moved 3D": str(ROOT / "scenarios/elsewhere-3d.toml"),
     "unsteady": "unsteady",
 }
-
-
-class KinematicFleet:
-    """N drones as first-order kinematics with speed and acceleration limits (NED m, m/s)."""
-
-    def __init__(self, positions: np.ndarray) -> None:
-        self.pos = np.array(positions, float)
-        self.vel = np.zeros_like(self.pos)
-
-    def advance(self, targets: np.ndarray, dt: float) -> None:
-        want = GAIN * (targets - self.pos)
-        xy = np.linalg.norm(want[:, :2], axis=1, keepdims=True)
-        want[:, :2] *= np.minimum(1.0, SPEED_XY / np.maximum(xy, 1e-12))
-        want[:, 2] = np.clip(want[:, 2], -SPEED_UP, SPEED_DOWN)
-        dv = want - self.vel
-        dxy = np.linalg.norm(dv[:, :2], axis=1, keepdims=True)
-        dv[:, :2] *= np.minimum(1.0, ACCEL_XY * dt / np.maximum(dxy, 1e-12))
-        dv[:, 2] = np.clip(dv[:, 2], -ACCEL_Z * dt, ACCEL_Z * dt)
-        self.vel += dv
-        self.pos += self.vel * dt
-
-
-def fly(scenario: Scenario, planner: str, seed: int) -> dict:
-    """One search on the fleet model; the figures of one table cell's run."""
-    s = scenario
-    if s.plume.model == "filament":  # another realisation of the meander per seed
-        s = dataclasses.replace(s, plume=dataclasses.replace(s.plume, seed=seed))
-    n = len(s.fleet.start_ned)
-    plume = plume_from_section(s.plume)
-    truth = np.array(plume.true_maximum(s.search.min_ned, s.search.max_ned)[0])
-    sensors = [
-        GasSensor(
-            plume,
-            s.sensor.noise_rel,
-            s.sensor.noise_abs,
-            seed=1000 * seed + i,
-            response_s=s.sensor.response_s,
-            threshold=s.sensor.threshold,
-        )
-        for i in range(n)
-    ]
-    fleet = KinematicFleet(np.array(start_positions(s, n, seed)))
-    plan = make_planner(planner, s, n, s.pso.seed + seed)
-    guard = SeparationGuard(s.mission.separation_m, s.search.min_ned, s.search.max_ned)
-    active = np.ones(n, bool)
-    targets = fleet.pos.copy()
-    leader = None
-    t, last_pos = 0.0, fleet.pos.copy()
-    steps = round(s.pso.period_s / DT)
-    guard_every = max(1, round(1.0 / (s.mission.guard_rate_hz * DT)))
-    sample_every = max(1, round(1.0 / (s.sensor.rate_hz * DT)))
-    all_pts, all_vals, history, trace = [], [], [], []
-    min_sep, samples, converged = math.inf, 0, False
-    safe = targets
-    for _ in range(s.pso.max_iterations):
-        pts, vals, drones = [], [], []
-        for k in range(steps):
-            if k % guard_every == 0:
-                safe, _ = guard.apply(targets, fleet.pos, leader)
-            fleet.advance(safe, DT)
-            t += DT
-            gaps = np.linalg.norm(fleet.pos[:, None] - fleet.pos[None], axis=2)
-            min_sep = min(min_sep, float(gaps[np.triu_indices(n, 1)].min()))
-            if (k + 1) % sample_every == 0:
-                pts.append(fleet.pos.copy())
-                vals.append(
-                    np.array([g.read(*p, t) for g, p in zip(sensors, fleet.pos, strict=True)])
-                )
-                drones.append(np.arange(n))
-        pts_a, vals_a, drones_a = np.concatenate(pts), np.concatenate(vals), np.concatenate(drones)
-        samples += vals_a.size
-        all_pts.append(pts_a)
-        all_vals.append(vals_a)
-        best = np.full(n, -np.inf)
-        best_pos = fleet.pos.copy()
-        for i in range(n):
-            mine = drones_a == i
-            j = int(np.argmax(vals_a[mine]))
-            best[i], best_pos[i] = vals_a[mine][j], pts_a[mine][j]
-        obs = Observation(
-            t,
-            fleet.pos.copy(),
-            fleet.pos - last_pos,
-            best,
-            best_pos,
-            active,
-            pts_a,
-            vals_a,
-            drones_a,
-        )
-        last_pos = fleet.pos.copy()
-        targets = plan.step(obs)
-        leader = plan.leader
-        gbest_pos, gbest_val = plan.gbest
-        estimate = plan.estimate
-        history.append(gbest_val)
-        err = float(np.linalg.norm(estimate - truth))
-        trace.append((t, samples, err, float(np.linalg.norm(gbest_pos - truth))))
-        spread = float(np.max(np.linalg.norm(fleet.pos - estimate, axis=1)))
-        if search_converged(
-            s.convergence, s.mission.separation_m, history, spread, n, plan.settled
-        ):
-            converged = True
-            break
-    close_t = close_samples = None
-    for t_k, samples_k, err_k, _ in trace:
-        if err_k > CLOSE_M:
-            close_t = close_samples = None
-        elif close_t is None:
-            close_t, close_samples = t_k, samples_k
-    prior = plume.steady_equivalent(s.search.min_ned, s.search.max_ned)
-    fit_err = _fit_error(s, prior, np.concatenate(all_pts), np.concatenate(all_vals), truth)
-    return {
-        "converged": converged,
-        "iterations": len(trace),
-        "sim_time_s": t,
-        "samples": samples,
-        "estimate_error_m": trace[-1][2],
-        "gbest_error_m": trace[-1][3],
-        "fit_error_m": fit_err,
-        "close_t_s": close_t,
-        "close_samples": close_samples,
-        "min_separation_m": min_sep,
-        "trace": [(round(a, 2), round(c, 4)) for a, _, c, _ in trace],
-    }
-
-
-def _fit_error(s: Scenario, prior, pts: np.ndarray, vals: np.ndarray, truth: np.ndarray):
-    """The source fit's maximum's distance from the truth (m), as the mission fits."""
-    counts = None
-    if s.estimate.average_cell_m > 0.0:
-        pts, vals, counts = average_by_location(pts, vals, s.estimate.average_cell_m)
-    try:
-        est = fit_source(
-            pts,
-            vals,
-            prior,
-            s.search.min_ned,
-            s.search.max_ned,
-            unknown=s.estimate.unknown,
-            noise_rel=s.sensor.noise_rel,
-            noise_abs=s.sensor.noise_abs,
-            counts=counts,
-        )
-    except (ValueError, np.linalg.LinAlgError):
-        return None
-    return float(np.linalg.norm(np.array(est.max_position_ned) - truth))
-
-
-def cases() -> list[tuple[str, float, Scenario]]:
-    """(scenario label, noise, scenario with that noise) for every case."""
-    out = []
-    for label, path in SCENARIOS.items():
-        base = load_scenario(path)
-        for noise in NOISES:
-            sensor = dataclasses.replace(base.sensor, noise_rel=noise)
-            out.append((label, noise, dataclasses.replace(base, sensor=sensor)))
-    return out
-
-
-def _job(args: tuple[str, float, str, int]) -> tuple[str, float, str, int, dict]:
-    label, noise, planner, seed = args
-    scenario = next(sc for lb, nz, sc in cases() if lb == label and nz == noise)
-    return label, noise, planner, seed, {"seed": seed, **fly(scenario, planner, seed)}
 
 
 def _median(xs: list) -> float | None:
@@ -385,35 +203,25 @@ def plot(results: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def real_runs(planner: str, seeds: range) -> list[dict]:
-    """Full ``plumefleet run`` missions on the paper scenario (--rerun off): the six sitl
-    processes and the GCS, ``--lockstep --speedup max`` over a loopback zenoh bus."""
-    out = []
-    for seed in tqdm(seeds, desc=f"{planner} missions", unit="mission"):
-        with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, "-m", "gcs.cli", "run", "--planner", planner,
-                   "--seed", str(seed), "--out", tmp, "--rerun", "off", "--lockstep",
-                   "--speedup", "max", "--zenoh", f"tcp/127.0.0.1:{_free_tcp_port()}"]  # fmt: skip
-            subprocess.run(cmd, cwd=ROOT, capture_output=True, timeout=1800)
-            path = Path(tmp) / "summary.json"
-            summary = json.loads(path.read_text()) if path.exists() else {}
-        out.append({
-            "seed": seed,
-            "converged": summary.get("converged"),
-            "failure": summary.get("failure", "no summary.json"),
-            "estimate_error_m": summary.get("planner_estimate_error_m"),
-            "gbest_error_m": summary.get("error_m"),
-            "iterations": summary.get("iterations"),
-            "samples": sum(v["samples"] for v in summary.get("vehicles", {}).values()),
-            "min_separation_m": summary.get("min_separation_m"),
-        })  # fmt: skip
-    return out
+def _sweep(args: argparse.Namespace, planners: list[str], scenarios: list[str],
+           table_path: Path) -> list[dict]:  # fmt: skip
+    """Run the grid (and the real missions of ``--check-real``) into the table at
+    ``table_path``; its rows."""
+    specs = [(label, SCENARIOS[label]) for label in scenarios]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    cases = build_grid(specs, list(NOISES), planners, seeds)
+    if args.check_real:
+        cases += build_grid([("paper", "paper")], [0.0], planners,
+                            list(range(args.check_real)), kind="mission")  # fmt: skip
+    table = SweepTable(table_path, resume=table_path.exists())
+    progress = Progress("runs", len(cases), "run", command="planners")
+    try:
+        with dask_client(None, args.workers) as client:
+            run_sweep(cases, client, table, progress)
+    finally:
+        progress.close()
+        table.close()
+    return latest_rows(read_table(table_path))
 
 
 def main() -> int:
@@ -426,47 +234,54 @@ def main() -> int:
     parser.add_argument("--planners", default=",".join(PLANNERS))
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="labels, comma-separated")
     parser.add_argument("--check-real", type=int, default=0, metavar="N")
+    parser.add_argument("--table", type=Path, default=None, help="keep the sweep's table here")
+    parser.add_argument("--from-table", type=Path, default=None, help="run nothing: use this")
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args()
     planners = args.planners.split(",")
-    unknown = set(args.scenarios.split(",")) - set(SCENARIOS)
+    scenarios = args.scenarios.split(",")
+    unknown = set(scenarios) - set(SCENARIOS)
     if unknown:
         parser.error(f"unknown scenario {sorted(unknown)[0]!r} (known: {', '.join(SCENARIOS)})")
-    jobs = [
-        (lb, nz, pl, sd)
-        for lb, nz, _ in cases()
-        if lb in args.scenarios.split(",")
-        for pl in planners
-        for sd in range(args.first_seed, args.first_seed + args.seeds)
-    ]
+    if args.from_table is not None:
+        rows = latest_rows(read_table(args.from_table))
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows = _sweep(args, planners, scenarios, args.table or Path(tmp) / "planners.csv")
+    ok = [r for r in rows if r["status"] == "ok"]
     results: dict[tuple[str, float, str], list[dict]] = {}
-    with multiprocessing.Pool(args.workers) as pool:
-        runs = tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="fleet-model runs",
-                    unit="run")  # fmt: skip
-        for label, noise, planner, _seed, r in runs:
-            results.setdefault((label, noise, planner), []).append(r)
-    order = {(lb, nz, pl): None for lb, nz, pl, _ in jobs}
+    for r in ok:
+        if r["kind"] == "model" and r["scenario"] in scenarios and r["planner"] in planners:
+            results.setdefault((r["scenario"], r["noise"], r["planner"]), []).append(r)
+    order = sorted(results, key=lambda k: (list(SCENARIOS).index(k[0]), k[1],
+                                           list(PLANNERS).index(k[2])))  # fmt: skip
     cells = {k: summarise(results[k]) for k in order}
     out = {
-        "fleet_model": "first-order kinematics (benchmarks/planners.py)",
+        "fleet_model": "first-order kinematics (plumefleet/sweep/fleet_model.py)",
+        "runs": len(rows),
+        "failed": [
+            {k: r[k] for k in ("scenario", "noise", "planner", "seed", "kind", "reason")}
+            for r in rows
+            if r["status"] != "ok"
+        ],
         "cells": {f"{k[0]} | {k[1]} | {k[2]}": v for k, v in cells.items()},
     }
-    if args.check_real:
+    real = [r for r in ok if r["kind"] == "mission"]
+    if real:
+        keys = ("seed", "converged", "estimate_error_m", "gbest_error_m", "iterations",
+                "samples", "min_separation_m")  # fmt: skip
         out["real_check"] = {}
         for planner in planners:
-            model = sorted(results[("paper", 0.0, planner)], key=lambda r: r["seed"])
-            keys = ("seed", "converged", "estimate_error_m", "gbest_error_m", "iterations",
-                    "samples", "min_separation_m")  # fmt: skip
+            mine = sorted((r for r in real if r["planner"] == planner), key=lambda r: r["seed"])
+            model = sorted(results.get(("paper", 0.0, planner), []), key=lambda r: r["seed"])
             out["real_check"][planner] = {
-                "real": real_runs(planner, range(args.check_real)),
-                "model": [{k: r[k] for k in keys} for r in model[: args.check_real]],
+                "real": [{k: r[k] for k in keys} for r in mine],
+                "model": [{k: r[k] for k in keys} for r in model[: len(mine)]],
             }
-    if not args.no_write and args.first_seed == 0:  # the docs' table is of seeds 0..
+    if not args.no_write and args.first_seed == 0 and args.from_table is None:
         write_table(table(cells))
-        if len(order) == len(cases()) * len(PLANNERS):  # the figure needs every case
+        if len(order) == len(SCENARIOS) * len(NOISES) * len(PLANNERS):  # every case
             plot(results, ROOT / RUN_ALL_PLOT)
-    for v in out["cells"].values():
-        v.pop("trace", None)
     print(json.dumps(out, indent=1, default=str))
     return 0
 

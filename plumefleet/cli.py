@@ -1,7 +1,8 @@
 """The ``plumefleet`` command: one entry point, one sub-command per job.
 
 The ground station's sub-commands come from gcs/cli.py (run, gcs, scenario, view, router,
-screenshot, separation), the vehicle's from sitl/ (sitl, simulate, plume); each imports its
+screenshot, separation), the vehicle's from sitl/ (sitl, simulate, plume), ``sweep`` from
+plumefleet/sweep/ (it runs both sides); each imports its
 implementation only when run, so ``plumefleet --help`` is fast. Exit codes: see gcs/cli.py.
 """
 
@@ -11,6 +12,7 @@ import argparse
 from collections.abc import Sequence
 
 from gcs.cli import add_commands
+from plumefleet.sweep.cli import add_sweep_parser
 from protocol.cli_args import OneLineArgumentParser, run_command
 from sitl.cli import add_sitl_parser
 from sitl.tools_cli import add_plume_parser, add_simulate_parser
@@ -29,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineArgumentParser
     )
     add_commands(sub, vehicle_commands=_add_vehicle_commands)
+    add_sweep_parser(sub)  # it flies both sides (the fleet model, real missions)
     return parser
 
 

@@ -24,13 +24,13 @@ from gcs.planners.gradient import (
     quadratic_peak,
 )
 from gcs.planners.infotaxis import information_gain, profile_fit
+from plumefleet.sweep.fleet_model import fly_fleet_model
+from plumefleet.sweep.grid import SweepCase, case_scenario
 from protocol.plume import GaussianPlume
 from protocol.scenario import PLANNER_NAMES, load_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import planners as bench  # benchmarks/planners.py: the fleet model
 from mavclient import run_plumefleet
 
 PAPER = load_scenario("paper")
@@ -211,7 +211,7 @@ def test_the_posterior_concentrates_on_a_synthetic_source():
 def test_every_planner_finds_the_paper_maximum_through_the_guard(name):
     """The benchmark's fleet model (first-order kinematics with the vehicles' limits), the
     mission's separation guard and stopping rule: converged, near the maximum, apart."""
-    run = bench.fly(PAPER, name, seed=0)
+    run = fly_fleet_model(PAPER, name, seed=0)
     assert run["converged"]
     # plain (3.7): the particle on the global best feels no pull, so the last half metre
     # is searched by nobody once the guard keeps the others away (docs/getting-started.md);
@@ -225,9 +225,9 @@ def test_every_planner_finds_the_paper_maximum_through_the_guard(name):
 def test_the_new_planners_see_through_noise(name):
     """1 % sensor noise: the best reading is metres off (docs/getting-started.md: 5.1 m for
     PSO), the planners' estimates are not."""
-    noisy = bench.cases()[1][2]
+    noisy = case_scenario(SweepCase("paper", "paper", 0.01, name, 1))
     assert noisy.sensor.noise_rel == 0.01
-    run = bench.fly(noisy, name, seed=1)
+    run = fly_fleet_model(noisy, name, seed=1)
     assert run["converged"] and run["estimate_error_m"] < 0.5
 
 

@@ -23,9 +23,9 @@ import pytest
 import rerun as rr
 from mavclient import TWO_DRONES, run_plumefleet
 
+from gcs import progress as progress_module
 from gcs.live.recording_reader import Recording, read_recording
-from gcs.replay import progress as progress_module
-from gcs.replay.progress import Progress
+from gcs.progress import Progress
 from protocol.tlog import STAMP, read_records
 
 DATA = Path(__file__).parent / "data"

@@ -21,10 +21,10 @@ import rerun as rr
 
 from gcs.live.rerun_blueprint import default_blueprint
 from gcs.live.rerun_logger import RerunLogger
+from gcs.progress import Progress
 from gcs.replay.log_source import LogSource, ReplayError
 from gcs.replay.log_time import LogTimeStream
 from gcs.replay.open_log import open_log
-from gcs.replay.progress import Progress
 
 __all__ = ["FLUSH_EVERY", "FLUSH_EVERY_S", "ReplayReport", "default_output", "replay"]
 

@@ -1,7 +1,9 @@
-"""How far a replay is: a tqdm bar on a terminal, else a line every LINE_EVERY_S.
+"""How far a long job is (a replay, a sweep): a tqdm bar on a terminal, else a line every
+LINE_EVERY_S.
 
-Both say what is read, how far (bytes of a tlog, events of a ULog) and the time left; on
-stderr, so that stdout keeps the command's one result line.
+Both say what is done, how far (bytes of a tlog, events of a ULog, cases of a sweep), a note
+(e.g. how many failed) and the time left; on stderr, so that stdout keeps the command's one
+result line.
 """
 
 from __future__ import annotations
@@ -18,11 +20,14 @@ LINE_EVERY_S = 5.0  # wall seconds between two progress lines when stderr is not
 
 
 class Progress:
-    """Progress through ``total`` units (``unit``: "B" scales to kB, MB) of ``what``;
-    :meth:`update` with how far, :meth:`close` at the end (also on errors)."""
+    """Progress through ``total`` units (``unit``: "B" scales to kB, MB) of ``what``, its
+    lines headed ``-- COMMAND:``; :meth:`update` with how far, :meth:`close` at the end
+    (also on errors)."""
 
-    def __init__(self, what: str, total: int, unit: str, stream: TextIO = sys.stderr) -> None:
+    def __init__(self, what: str, total: int, unit: str, stream: TextIO = sys.stderr,
+                 command: str = "replay") -> None:  # fmt: skip
         self.what, self.total, self.unit, self.stream = what, total, unit, stream
+        self.command = command
         self.scale = unit == "B"
         self.start = time.monotonic()
         self.done = 0
@@ -41,13 +46,16 @@ class Progress:
             else None
         )
 
-    def update(self, done: int) -> None:
-        """``done`` units of the total are read."""
+    def update(self, done: int, note: str = "", force_line: bool = False) -> None:
+        """``done`` units of the total are done; ``note`` follows the figures; a line is
+        printed now with ``force_line`` (off a terminal)."""
         if self.bar is not None:
+            if note:
+                self.bar.set_postfix_str(note, refresh=False)
             self.bar.update(done - self.done)
         else:
             now = time.monotonic()
-            if now >= self._next_line:
+            if now >= self._next_line or force_line:
                 self._next_line = now + LINE_EVERY_S
                 line = tqdm.format_meter(
                     done,
@@ -58,7 +66,8 @@ class Progress:
                     unit=self.unit,
                     unit_scale=self.scale,
                 )
-                print(f"-- replay: {line}", file=self.stream, flush=True)
+                note = f", {note}" if note else ""
+                print(f"-- {self.command}: {line}{note}", file=self.stream, flush=True)
         self.done = done
 
     def close(self) -> None:
