@@ -59,6 +59,10 @@ def test_gcs_flies_two_vehicles_through_one_mavproxy_router(tmp_path):
     assert summary["converged"] is True and summary["error_m"] <= 0.5
     assert set(summary["vehicles"]) == {"1", "2"}
     assert "Detected vehicle 1:1 on link 0" in said and "Detected vehicle 2:1 on link 1" in said
-    for s in sitls:  # each vehicle took its own commands, and never lost its GCS
+    # each vehicle took its own commands, and never lost its GCS in flight (once the GCS has
+    # ended, a vehicle left waiting on the ground to be stopped may time out)
+    for s in sitls:
         text = s.log.read_text()
-        assert "Arming motors" in text and "GCS failsafe" not in text
+        flown = text.partition("Land complete, disarming")[0]
+        assert "Arming motors" in flown and "Land complete" in text, text[-2000:]
+        assert "GCS failsafe" not in flown, text[-2000:]
