@@ -1,14 +1,15 @@
 """Every planner on the same scenarios, noises and seeds: how often, how fast, how close.
 
-A thin use of ``plumefleet sweep`` (plumefleet/sweep/): the grid of every planner on three
+A thin use of ``plumefleet sweep`` (plumefleet/sweep/): the grid of every planner on six
 scenarios x three noises x 10 seeds runs on the fleet model (plumefleet/sweep/fleet_model.py:
 the mission's own planner, guard, stopping rule and source fit over first-order kinematic
 drones, NOT the sitl vehicles) on a local Dask cluster, a row per run in the sweep's table;
 the docs' table and plot are made from that table.
 
-Cases: the thesis' plume (paper), a moved 3D source (scenarios/elsewhere-3d.toml) and the
-unsteady filament plume (the built-in ``unsteady``), each with relative noise 0, 1 % and 5 %,
-10 seeds (planner seeds and sensor noise; the scenarios' own start positions, as
+Cases: the thesis' plume (paper), a moved 3D source (scenarios/elsewhere-3d.toml), the
+unsteady filament plume (the built-in ``unsteady``) and the three that change during the
+flight (``two-sources``, ``strength-change``, ``wind-turn``), each with relative noise 0,
+1 % and 5 %, 10 seeds (planner seeds and sensor noise; the scenarios' own start positions, as
 ``plumefleet run --seed``; for the unsteady plume also the plume's ``[plume] seed``, so each
 seed is another realisation of the meandering wind). Per planner and case: success rate
 (the planner's estimate of the maximum within 1 m of the true maximum at the end), median
@@ -97,6 +98,9 @@ SCENARIOS = {
     "paper": "paper",
     "moved 3D": str(ROOT / "scenarios/elsewhere-3d.toml"),
     "unsteady": "unsteady",
+    "two sources": "two-sources",  # the plumes that change during the flight
+    "strength change": "strength-change",
+    "wind turn": "wind-turn",
 }
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 __all__ = [
     "BUILT_IN_SCENARIOS",
+    "CHANGE_KEYS",
     "ESTIMATE_UNKNOWNS",
     "FILAMENT_DEFAULTS",
     "GCS_FAILSAFE_ACTIONS",
@@ -37,6 +38,7 @@ __all__ = [
     "ScenarioError",
     "SearchSection",
     "SensorSection",
+    "change_problems",
     "filament_problems",
     "load_scenario",
     "parse_scenario",
@@ -44,8 +46,9 @@ __all__ = [
 ]
 
 Vec3 = tuple[float, float, float]
-# protocol/scenarios/NAME.toml: the thesis' scenario and an unsteady (filament) plume
-BUILT_IN_SCENARIOS = ("paper", "unsteady")
+# protocol/scenarios/NAME.toml: the thesis' scenario, an unsteady (filament) plume, and three
+# Gaussian plumes that change during the flight (a second source, a strength, the wind)
+BUILT_IN_SCENARIOS = ("paper", "unsteady", "two-sources", "strength-change", "wind-turn")
 
 
 class ScenarioError(ValueError):
@@ -107,13 +110,48 @@ def filament_problems(p: Any) -> dict[str, str]:
     return problems
 
 
+# the [plume] keys of a changing field, each None when not set (then nothing changes so)
+CHANGE_KEYS = ("second_source_ned", "second_q", "q_after", "q_change_at_s", "q_change_s",
+               "wind_turn_deg", "wind_turn_at_s", "wind_turn_s")  # fmt: skip
+
+
+def change_problems(p: Any) -> dict[str, str]:
+    """What is wrong with the change keys of ``p`` (a [plume] section, or a
+    protocol.plume.changing.ChangingPlume): key -> why; empty when they are fine."""
+    problems: dict[str, str] = {}
+    for name in ("second_q", "q_after"):
+        value = getattr(p, name)
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            problems[name] = "must be a positive number"
+    for name in ("q_change_at_s", "q_change_s", "wind_turn_at_s", "wind_turn_s"):
+        value = getattr(p, name)
+        if value is not None and not (math.isfinite(value) and value >= 0.0):
+            problems[name] = "must be a number of seconds >= 0"
+    turn = p.wind_turn_deg
+    if turn is not None and not (math.isfinite(turn) and abs(turn) <= 180.0):
+        problems["wind_turn_deg"] = "must be a number of degrees in -180..180"
+    pairs = (("second_source_ned", "second_q"), ("q_after", "q_change_at_s"),
+             ("wind_turn_deg", "wind_turn_at_s"))  # fmt: skip
+    for a, b in pairs:
+        given = [name for name in (a, b) if getattr(p, name) is not None]
+        if len(given) == 1:
+            problems[given[0]] = f"needs {b if given == [a] else a}"
+    for duration, start in (("q_change_s", "q_change_at_s"), ("wind_turn_s", "wind_turn_at_s")):
+        if getattr(p, duration) is not None and getattr(p, start) is None:
+            problems[duration] = f"needs {start}"
+    return problems
+
+
 @dataclass(frozen=True, slots=True)
 class PlumeSection:
     """The plume: ``model`` "gaussian" (3.6; field names match
     :class:`sitl.environment.GaussianPlume`) or "filament" (unsteady; the keys of
     :data:`FILAMENT_DEFAULTS`, see :class:`sitl.environment.FilamentPlume`, with q,
     wind_speed, stack_height, source_ned, wind_to_deg and reflection; its spread comes from
-    diffusion and the meander, not from sigma_y, sigma_z or a stability class)."""
+    diffusion and the meander, not from sigma_y, sigma_z or a stability class). A Gaussian
+    plume may change during the flight (protocol/plume/changing.py, the keys of
+    :data:`CHANGE_KEYS`): a second source, a strength that changes,
+    a wind that turns."""
 
     model: str = "gaussian"
     q: float = 20.0
@@ -135,6 +173,14 @@ class PlumeSection:
     lifetime_s: float | None = None
     step_s: float | None = None
     seed: int | None = None
+    second_source_ned: Vec3 | None = None
+    second_q: float | None = None
+    q_after: float | None = None
+    q_change_at_s: float | None = None
+    q_change_s: float | None = None
+    wind_turn_deg: float | None = None
+    wind_turn_at_s: float | None = None
+    wind_turn_s: float | None = None
 
     def check(self) -> dict[str, str]:
         problems = {}
@@ -153,10 +199,14 @@ class PlumeSection:
                     'not for model = "filament" (diffusivity_m2_s and the meander spread it)'
                 )
             problems.update(filament_problems(self))
+            for name in CHANGE_KEYS:
+                if getattr(self, name) is not None:
+                    problems[name] = 'applies only to model = "gaussian"'
         else:
             for name in FILAMENT_DEFAULTS:
                 if getattr(self, name) is not None:
                     problems[name] = 'applies only to model = "filament"'
+            problems.update(change_problems(self))
         return problems
 
 

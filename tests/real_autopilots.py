@@ -119,7 +119,13 @@ def start_px4(holder: subprocess.Popen, build: Path, instance: int,
     lat, lon, alt = home
     env = {**os.environ, "PX4_SYS_AUTOSTART": "10040", "PX4_SIM_MODEL": "sihsim_quadx",
            "PX4_PARAM_SIH_LOC_LAT0": f"{lat:.7f}", "PX4_PARAM_SIH_LOC_LON0": f"{lon:.7f}",
-           "PX4_PARAM_SIH_LOC_H0": f"{alt:.2f}"}  # fmt: skip
+           "PX4_PARAM_SIH_LOC_H0": f"{alt:.2f}",
+           # no gyro_calibration: at arming its Run() re-arms its own periodic HRT call while
+           # PX4's POSIX HRT thread is still in that call's callout; the call is then queued
+           # twice and the queue loses every periodic call after it, SIH's baro, mag, GPS and
+           # battery simulators among them (platforms/posix/src/px4/common/drv_hrt.cpp
+           # hrt_call_invoke vs hrt_call_internal; docs/flying-real-autopilots.md)
+           "PX4_PARAM_IMU_GYRO_CAL_EN": "0"}  # fmt: skip
     script = 'mount --bind "$1" /tmp && exec "$2" -i "$3" -d "$4"'
     return in_namespace(holder, [
         "unshare", "--mount", "--propagation", "private", "--", "/bin/sh", "-c", script, "sh",

@@ -18,6 +18,7 @@ lockstep with PX4's own clock at about real time here: each mission takes 4-6 wa
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -168,6 +169,9 @@ def fly(tmp_path: Path, kinds: list[str]) -> dict:
     finally:
         for proc in (*procs, holder):
             stop_process(proc)
+        with contextlib.suppress(OSError):  # PX4's own logs outlive the run (not its ULogs)
+            shutil.copytree(where, tmp_path / "px4",
+                            ignore=shutil.ignore_patterns("tmp-*", "*.ulg"))  # fmt: skip
         shutil.rmtree(where, ignore_errors=True)
     for log, text in texts.items():
         assert TRACEBACK not in text, log

@@ -170,6 +170,7 @@ def test_every_socket_of_run_its_children_and_a_view_is_on_loopback(tmp_path, re
         sockets = _assert_loopback(run.pid, "plumefleet run", 4)  # the GCS and 3 sitl
         listening = {(s.pid, s.local[1]) for s in sockets if s.table.startswith("tcp")}
         assert (run.pid, bus_port) in listening, "the zenoh listener was not found"
+        _assert_loopback(view.pid, "plumefleet view", 1)  # while the mission runs
         if rerun == "serve":  # the niced logger child may still be starting on a busy machine
             end = time.monotonic() + 60
             while not any(port == rerun_port and pid != run.pid for pid, port in listening):
@@ -177,7 +178,6 @@ def test_every_socket_of_run_its_children_and_a_view_is_on_loopback(tmp_path, re
                 time.sleep(0.5)  # the mission may have ended meanwhile: its sitl with it
                 sockets = _assert_loopback(run.pid, "plumefleet run", 1)
                 listening = {(s.pid, s.local[1]) for s in sockets if s.table.startswith("tcp")}
-        _assert_loopback(view.pid, "plumefleet view", 1)
     finally:
         if view is not None:
             stop_process(view)

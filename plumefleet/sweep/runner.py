@@ -1,7 +1,8 @@
 """Running a sweep's cases on Dask distributed, their rows streamed into the table.
 
 By default a LocalCluster of worker processes on this machine (one thread each: a case is
-CPU-bound Python and numpy), its scheduler and workers on 127.0.0.1 and no dashboard; with a
+CPU-bound Python and numpy), its scheduler, its HTTP routes and its workers on 127.0.0.1;
+with a
 scheduler address (``tcp://HOST:8786``) the cluster a user already runs, whose workers must
 have plumefleet installed. Cases are handed out as workers free up and each row is written
 as its case ends, in the order they end; a progress line or bar shows the cases done, failed
@@ -55,7 +56,10 @@ def dask_client(scheduler: str | None, workers: int) -> Iterator:
     with tempfile.TemporaryDirectory(prefix="plumefleet-dask-") as scratch:
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, silence_logs=logging.ERROR, local_directory=scratch,
+            # the scheduler's HTTP routes (health, metrics) on a free loopback port: 8787, its
+            # default, may be another sweep's
+            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,
+            local_directory=scratch,
         )  # fmt: skip
         with cluster, Client(cluster) as client:
             yield client

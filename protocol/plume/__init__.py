@@ -6,9 +6,12 @@ sitl/.
 - :mod:`protocol.plume.gaussian`: the steady Gaussian plume (3.6), Pasquill-Gifford sigmas.
 - :mod:`protocol.plume.filament`: the unsteady filament plume (Farrell et al. 2002), whose
   time-averaged field tends to a Gaussian plume.
+- :mod:`protocol.plume.changing`: Gaussian plumes that change during the flight (a second
+  source, a strength that changes, a wind that turns).
 - :mod:`protocol.plume.model`: the plume a scenario's ``[plume]`` section names.
 """
 
+from protocol.plume.changing import ChangingPlume
 from protocol.plume.field import box_maximum, plume_frame
 from protocol.plume.filament import FilamentPlume
 from protocol.plume.gaussian import STABILITY_CLASSES, GaussianPlume, pasquill_gifford_sigmas
@@ -16,6 +19,7 @@ from protocol.plume.model import Plume, plume_from_section
 
 __all__ = [
     "STABILITY_CLASSES",
+    "ChangingPlume",
     "FilamentPlume",
     "GaussianPlume",
     "Plume",
