@@ -282,7 +282,7 @@ def main() -> int:
                 "real": [{k: r[k] for k in keys} for r in mine],
                 "model": [{k: r[k] for k in keys} for r in model[: len(mine)]],
             }
-    if not args.no_write and args.first_seed == 0 and args.from_table is None:
+    if not args.no_write and args.first_seed == 0:
         write_table(table(cells))
         if len(order) == len(SCENARIOS) * len(NOISES) * len(PLANNERS):  # every case
             plot(results, ROOT / RUN_ALL_PLOT)

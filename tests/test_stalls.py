@@ -46,6 +46,7 @@ from protocol.tlog import TRUTH_COMPONENT_ID
 # its configure and GUIDED commands), and a loop held for 0.8 s (1.25 s) is a failsafe
 FREE_SPEEDUP = {1.0: 6.0, 3.0: 4.0}
 MID_SEARCH = r"iteration +10/"  # the (first) stall comes at the 10th PSO iteration
+SPREADING = r"-- spreading out over separate landing spots"  # the final action's start
 MIN_SEPARATION_M = 0.5
 GUIDED, BRAKE = CopterMode.GUIDED, CopterMode.BRAKE  # ArduCopter custom_mode numbers
 FS_GCS_TIMEOUT_DEFAULT_S = 5.0  # ArduCopter's, when the log holds no PARAM_VALUE of it
@@ -225,17 +226,17 @@ class Flown:
         assert abs(gcs_m - truth_m) <= 0.1, (gcs_m, self.closest)
 
 
-def fly(out: Path, *args: str, during=None) -> Flown:
-    """``plumefleet run --out OUT ARGS``; ``during(run)`` is called at MID_SEARCH (the
-    stall); a context manager it returns is held until the run has ended. The run is always
-    ended; its truth logs are read afterwards."""
+def fly(out: Path, *args: str, during=None, at: str = MID_SEARCH) -> Flown:
+    """``plumefleet run --out OUT ARGS``; ``during(run)`` is called once the run printed a
+    line matching ``at`` (the stall); a context manager it returns is held until the run has
+    ended. The run is always ended; its truth logs are read afterwards."""
     start = time.monotonic()
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     run = PlumefleetRun(out, *QUIET, *args)
     try:
         with contextlib.ExitStack() as held:
             if during is not None:
-                run.until(MID_SEARCH, RUN_WALL_S)
+                run.until(at, RUN_WALL_S)
                 if (hold := during(run)) is not None:
                     held.enter_context(hold)
             code, _, stderr = run.finish(RUN_WALL_S)
@@ -359,6 +360,34 @@ def test_gcs_stopped_mid_search_free_running_vehicles_brake_and_rejoin(
     assert back == braked, sorted(braked - back)
     flown.check_ended(converged=False)
     flown.check_separation_figures_agree()
+
+
+@pytest.mark.timeout(900)
+def test_gcs_stopped_as_the_swarm_spreads_out_to_land_every_braked_vehicle_lands(
+    tmp_path, record_property
+):
+    """``--free-running``, the ground station stopped 1 s (6 sim s of silence) just as the
+    swarm spreads out over its landing spots: every vehicle brakes at once. Each is taken
+    back where it stands, given a spot and landed; the mission ends cleanly with every
+    vehicle on the ground (found by the soak: the spread used to end at once with nobody left
+    in the swarm, and the mission failed with all of them hovering in BRAKE)."""
+    windows: list[StopWindow] = []
+    flown = fly(tmp_path / "out", "--free-running", "--speedup", str(FREE_SPEEDUP[1.0]),
+                "--zenoh", "off", "--seed", "3", at=SPREADING,
+                during=stop_the_gcs((1.0,), windows))  # fmt: skip
+    (window,) = windows
+    until = window.end_unix_s + BRAKE_SEEN_AFTER_WALL_S
+    braked = {s for s, log in flown.logs.items()
+              if BRAKE in log.modes_between(window.start_unix_s, until)}  # fmt: skip
+    flown.figures(record_property, stop_wall_s=round(window.wall_s, 2), braked=sorted(braked))
+    assert braked, "no vehicle braked: the stop was shorter than FS_GCS_TIMEOUT"
+    sep = flown.closest["min_separation_m"]
+    assert sep is not None and sep >= MIN_SEPARATION_M, (flown.closest, flown.stderr[-3000:])
+    assert flown.summary["failure"] is None, (flown.summary["failure"], flown.stderr[-3000:])
+    vehicles = {k: (v["armed"], v["final_mode"]) for k, v in flown.summary["vehicles"].items()}
+    assert not any(armed for armed, _ in vehicles.values()), vehicles
+    landed = {k: log.landed_state for k, log in flown.logs.items()}
+    assert set(landed.values()) == {mav.MAV_LANDED_STATE_ON_GROUND}, landed
 
 
 @pytest.mark.timeout(900)

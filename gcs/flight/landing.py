@@ -87,26 +87,38 @@ class Landing:
         self.ctx.enter("landing spread")
         return set(spots)
 
+    def _awaiting_take_back(self) -> list[int]:
+        """The vehicles out of the swarm that are heard, armed and hold where they are (a
+        GCS failsafe braked them, or PX4 holds): they land only once taken back."""
+        window = self.links.loss_window_wall_s()
+        return [p.vehicle.sysid for p in self.ctx.particles
+                if not p.active and p.vehicle.state.armed and p.vehicle.alive(window)
+                and not p.vehicle.dialect.lands_on_its_own(p.vehicle.state.mode)]  # fmt: skip
+
     async def _spread_out_for_landing(self) -> None:
         """Fly every member to its spot; the links are judged meanwhile, so one that braked
         on its GCS failsafe (a stall) is taken back where it stands and the spots are dealt
-        again. Done when every member flying GUIDED is over its spot and no take-back is
-        under way."""
+        again. Done when every member flying GUIDED is over its spot, no take-back is under
+        way and none is waiting to be taken back (a stall may brake the whole swarm at
+        once: it is no smaller for that)."""
         ctx = self.ctx
         served = self._assign_spots()
         end = ctx.clock.now() + START_TIMEOUT_SIM_S
         late_s = 0.0
         while ctx.clock.now() < end:
             self.links.judge(late_s)
+            served &= {p.vehicle.sysid for p in ctx.active()}  # a dropped one's spot lapses
             if any(p.vehicle.sysid not in served for p in ctx.active()):
-                served = self._assign_spots()  # one taken back: a spot for it too
-            if not self.recovery.tasks and all(
+                served = self._assign_spots()  # one taken back (its target where it braked)
+            if not self.recovery.tasks and not self._awaiting_take_back() and all(
                 math.dist(p.vehicle.position_ned[:2], p.target[:2]) < 0.5
                 for p in ctx.active() if p.vehicle.follows_targets()
             ):  # fmt: skip
                 return  # (one whose GCS failsafe landed it is landing already)
             late_s = await ctx.clock.sleep(ctx.guard_period_s)
-        ctx.event("landing spots not all reached; landing anyway")
+        waiting = ", ".join(map(str, self._awaiting_take_back()))
+        ctx.event("landing spots not all reached; landing anyway"
+                  + (f" (not taken back: {waiting})" if waiting else ""))  # fmt: skip
 
     async def final_action(self, transition) -> None:
         """The scenario's final action; ``transition(name)`` announces it."""

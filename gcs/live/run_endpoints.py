@@ -14,6 +14,7 @@ scouting off) that carries nothing but the clock.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -74,14 +75,12 @@ def _open_on_free_port(host: str) -> tuple[str, zenoh.Session]:
     """A listening session on a free port of ``host``: its endpoint and the session. The
     kernel's free port is free again once probed; another process may bind it before zenoh
     does, so a taken one is tried again (FREE_PORT_TRIES)."""
-    for attempt in range(FREE_PORT_TRIES):
+    for _ in range(FREE_PORT_TRIES - 1):
         endpoint = free_port_endpoint(host)
-        try:
+        with contextlib.suppress(PortTakenError):
             return endpoint, open_session(endpoint, "listen")
-        except PortTakenError:
-            if attempt == FREE_PORT_TRIES - 1:
-                raise
-    raise AssertionError("unreachable")  # the loop returns or raises
+    endpoint = free_port_endpoint(host)  # the last try: its error is the caller's
+    return endpoint, open_session(endpoint, "listen")
 
 
 def run_endpoints(zenoh_arg: str | None, lockstep: bool) -> RunEndpoints:
