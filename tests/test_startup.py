@@ -54,6 +54,8 @@ def _vehicle_pids(out) -> dict[int, int]:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\x00")
         except OSError:  # it has just exited
             continue
+        if "--sysid" not in cmd:  # exiting: a zombie's cmdline reads empty
+            continue
         found[int(cmd[cmd.index("--sysid") + 1])] = pid
     return found
 
